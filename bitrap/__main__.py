@@ -1,0 +1,5 @@
+import sys
+
+from bitrap.cli import main
+
+sys.exit(main())

@@ -1,0 +1,42 @@
+"""Public Python functions behind the CLI verbs."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from bitrap.checkpoint import load_model
+from bitrap.config import Config, load_config
+from bitrap.data import load_split
+from bitrap.evaluate import evaluate_run, sample_futures
+from bitrap.metrics import constant_velocity, displacement_errors
+from bitrap.plot import plot_samples
+from bitrap.train import fit
+
+__all__ = ["Config", "evaluate_run", "fit", "load_config", "load_model", "plot_run", "sample_futures"]
+
+
+def plot_run(run_dir: str | os.PathLike, split: str = "test", out: str | os.PathLike = "plots",
+             agents: int = 6, samples: int = 20, seed: int = 0, data_root: str | None = None) -> list[Path]:
+    """PNG of past, ground truth and ``samples`` futures for ``agents`` windows spread over the split."""
+    model, cfg, _ = load_model(run_dir)
+    if data_root:
+        cfg.data.root = data_root
+    windows = load_split(cfg.data, split, cfg.run.seed)
+    if len(windows) == 0:
+        raise ValueError(f"{split} split of {run_dir} has no windows")
+    # Spread the picks over the split, preferring agents that move (more than 1 m over the future).
+    moving = np.flatnonzero(np.linalg.norm(windows.fut[:, -1] - windows.obs[:, -1], axis=-1) > 1.0)
+    pool = moving if len(moving) >= agents else np.arange(len(windows))
+    idx = pool[np.linspace(0, len(pool) - 1, min(agents, len(pool))).astype(int)]
+    sub = windows.subset(idx)
+    pred = sample_futures(model, sub, samples, seed)
+    ade, fde = displacement_errors(pred, sub.fut)
+    labels = [f"{f} agent {a} frame {fr}\nADE {e:.2f} m, FDE {g:.2f} m"
+              for f, a, fr, e, g in zip(sub.file, sub.agent_id, sub.frame, ade, fde)]
+    path = Path(out) / f"{Path(run_dir).name}_{split}_samples.png"
+    plot_samples(sub.obs, sub.fut, pred, path, f"{cfg.model.variant}, {split} split, {samples} samples",
+                 labels, baseline=constant_velocity(sub.obs, sub.t_fut)[:, 0])
+    return [path]

@@ -1,0 +1,90 @@
+"""Checkpoints: safetensors weights plus a JSON sidecar (config, step, metrics). Never unpickles.
+
+``<run>/checkpoints/<name>.safetensors``  model weights
+``<run>/checkpoints/<name>.json``         {"config": ..., "epoch": ..., "step": ..., ...}
+``<run>/checkpoints/<name>.optim.safetensors``  optimiser moments (``last`` only, for resuming)
+Files are written to a temporary name and renamed, so a killed run never leaves half a file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from bitrap.config import Config
+from bitrap.models import BiTraP, build_model
+
+
+def _atomic(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def save_checkpoint(folder: Path, name: str, model: torch.nn.Module, cfg: Config, meta: dict,
+                    optimizer: torch.optim.Optimizer | None = None) -> Path:
+    """Write ``name``.safetensors/.json (and optimiser state) under ``folder``; returns the weights path."""
+    folder.mkdir(parents=True, exist_ok=True)
+    weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    if optimizer is not None:
+        tensors, groups = {}, []
+        params = [p for g in optimizer.param_groups for p in g["params"]]
+        for i, p in enumerate(params):
+            for key, value in optimizer.state.get(p, {}).items():
+                tensors[f"{i}.{key}"] = torch.as_tensor(value).detach().cpu().contiguous()
+        for g in optimizer.param_groups:
+            groups.append({k: v for k, v in g.items() if k != "params"})
+        meta = {**meta, "optimizer_groups": groups}
+        _atomic(folder / f"{name}.optim.safetensors", lambda p: save_file(tensors, str(p)))
+    _atomic(folder / f"{name}.safetensors", lambda p: save_file(weights, str(p)))
+    body = json.dumps({"config": cfg.to_dict(), **meta}, indent=2, default=float)
+    _atomic(folder / f"{name}.json", lambda p: p.write_text(body))
+    return folder / f"{name}.safetensors"
+
+
+def resolve_checkpoint(source: str | os.PathLike, name: str = "best") -> Path:
+    """Weights file for a run directory (its ``checkpoints/<name>``) or a ``.safetensors`` path."""
+    p = Path(source)
+    if p.is_dir():
+        p = p / "checkpoints" / f"{name}.safetensors"
+    if p.suffix != ".safetensors":
+        p = p.with_suffix(".safetensors")
+    if not p.is_file() or not p.with_suffix(".json").is_file():
+        raise FileNotFoundError(f"{p}: no checkpoint (expected {p.name} and {p.with_suffix('.json').name})")
+    return p
+
+
+def read_meta(weights: Path) -> dict:
+    try:
+        return json.loads(weights.with_suffix(".json").read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{weights.with_suffix('.json')}: invalid JSON ({e})") from None
+
+
+def load_model(source: str | os.PathLike, name: str = "best") -> tuple[BiTraP, Config, dict]:
+    """Rebuild a model from its checkpoint alone: (model in eval mode, config, sidecar metadata)."""
+    weights = resolve_checkpoint(source, name)
+    meta = read_meta(weights)
+    cfg = Config.from_dict(meta["config"], origin=str(weights.with_suffix(".json")))
+    model = build_model(cfg.model, cfg.data.t_fut)
+    state = load_file(str(weights))
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise ValueError(f"{weights}: weights do not fit model.variant={cfg.model.variant!r} "
+                         f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
+    return model.float().eval(), cfg, meta
+
+
+def load_optimizer_state(weights: Path, optimizer: torch.optim.Optimizer, meta: dict) -> None:
+    """Restore optimiser moments and group settings saved by :func:`save_checkpoint`."""
+    tensors = load_file(str(weights.with_name(weights.stem + ".optim.safetensors")))
+    params = [p for g in optimizer.param_groups for p in g["params"]]
+    for key, value in tensors.items():
+        i, name = key.split(".", 1)
+        optimizer.state[params[int(i)]][name] = value
+    for g, saved in zip(optimizer.param_groups, meta.get("optimizer_groups", [])):
+        g.update({k: (tuple(v) if isinstance(v, list) else v) for k, v in saved.items()})

@@ -1,0 +1,191 @@
+"""Command line: ``bitrap train|eval|reproduce|demo|bench|plot|data``. Each verb parses its
+arguments, calls the Python API and prints; nothing here exists only in the CLI."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+EXAMPLES = {
+    "train": "bitrap train configs/eth_ucy/bitrap_np.yaml --set data.scene=hotel --out runs/np_hotel",
+    "eval": "bitrap eval runs/np_hotel --split test --samples 20 --report hotel.json --save-samples hotel.npz",
+    "reproduce": "bitrap reproduce eth_ucy --model bitrap_np --protocol honest",
+    "demo": "bitrap demo --out runs/demo",
+    "bench": "bitrap bench --out docs/benchmarks.md",
+    "plot": "bitrap plot runs/np_hotel --split test --out plots/",
+    "data": "bitrap data download eth-ucy --to data/",
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="bitrap", description="BiTraP trajectory prediction (Yao et al., RA-L 2021)")
+    sub = p.add_subparsers(dest="verb", required=True)
+
+    def add(name: str, help_: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=help_, description=help_, epilog=f"example: {EXAMPLES[name]}",
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+
+    t = add("train", "train a model from a YAML config")
+    t.add_argument("config", help="YAML config (configs/...)")
+    t.add_argument("--out", required=True, help="run directory to write")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override, repeatable")
+    t.add_argument("--max-epochs", type=int, help="shorthand for --set optim.epochs=N")
+    t.add_argument("--data-root", help="data root (default: $BITRAP_DATA)")
+    t.add_argument("--device", help="auto | cpu | cuda | cuda:N (default: the config's run.device)")
+    t.add_argument("--resume", action="store_true", help="continue from the run's last checkpoint")
+    t.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+    t.add_argument("--no-progress", action="store_true")
+
+    e = add("eval", "evaluate a run's checkpoint on a split")
+    e.add_argument("run_dir")
+    e.add_argument("--split", default="test", choices=["train", "val", "test"])
+    e.add_argument("--samples", type=int, default=20)
+    e.add_argument("--seed", type=int, default=0, help="sampling seed (stored in the report)")
+    e.add_argument("--checkpoint", default="best", choices=["best", "last"])
+    e.add_argument("--report", help="write the metrics JSON here")
+    e.add_argument("--save-samples", help="write obs/gt/pred (world frame) to this .npz")
+    e.add_argument("--data-root")
+    e.add_argument("--device", default="auto")
+
+    r = add("reproduce", "train and evaluate a paper setting on every scene, write docs/results.md")
+    r.add_argument("benchmark", choices=["eth_ucy"])
+    r.add_argument("--model", default="bitrap_np", choices=["bitrap_np", "trap_np", "bitrap_d"])
+    r.add_argument("--protocol", default="honest", choices=["honest", "legacy"])
+    r.add_argument("--seeds", default="0", help="comma-separated seeds")
+    r.add_argument("--scenes", default="eth,hotel,univ,zara1,zara2")
+    r.add_argument("--out", default="runs/reproduce")
+    r.add_argument("--config", help="config YAML (default configs/eth_ucy/<model>.yaml)")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    r.add_argument("--max-epochs", type=int)
+    r.add_argument("--results", default="docs/results.md", help="results document to update")
+    r.add_argument("--device", default="auto")
+    r.add_argument("--no-progress", action="store_true")
+
+    d = add("demo", "train briefly on simulated walkers, compare with constant velocity, plot")
+    d.add_argument("--out", default="runs/demo")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--steps", type=int, default=600, help="training steps")
+
+    b = add("bench", "measure training-step and inference speed")
+    b.add_argument("--out", default="docs/benchmarks.md")
+    b.add_argument("--threads", type=int, default=2)
+    b.add_argument("--repeats", type=int, default=20)
+
+    pl = add("plot", "plot sampled futures of a run on a split")
+    pl.add_argument("run_dir")
+    pl.add_argument("--split", default="test", choices=["train", "val", "test"])
+    pl.add_argument("--out", required=True, help="folder for the PNGs")
+    pl.add_argument("--agents", type=int, default=6)
+    pl.add_argument("--samples", type=int, default=20)
+    pl.add_argument("--seed", type=int, default=0)
+    pl.add_argument("--data-root")
+
+    dd = add("data", "data-set utilities")
+    dsub = dd.add_subparsers(dest="data_verb", required=True)
+    dl = dsub.add_parser("download", help="download and verify a data set")
+    dl.add_argument("name", choices=["eth-ucy"])
+    dl.add_argument("--to", required=True, help="destination folder")
+    dl.add_argument("--url", help="base URL (default: the pinned Trajectron++ commit on GitHub)")
+    return p
+
+
+def _train(a) -> int:
+    from bitrap.config import load_config
+    from bitrap.train import fit
+
+    overrides = list(a.set)
+    if a.max_epochs is not None:
+        overrides.append(f"optim.epochs={a.max_epochs}")
+    if a.data_root:
+        overrides.append(f"data.root={a.data_root}")
+    if a.device:
+        overrides.append(f"run.device={a.device}")
+    cfg = load_config(a.config, overrides)
+    if a.print_config:
+        import yaml
+
+        print(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+        return 0
+    res = fit(cfg, a.out, resume=a.resume, progress=not a.no_progress)
+    print(f"best epoch {res.best_epoch}: val {json.dumps(res.best_val)}; {res.seconds:.0f} s; run in {res.run_dir}")
+    return 0
+
+
+def _eval(a) -> int:
+    from bitrap.evaluate import evaluate_run
+
+    rep = evaluate_run(a.run_dir, a.split, a.samples, a.seed, a.checkpoint, a.device, a.data_root,
+                       a.report, a.save_samples)
+    cv = rep["constant_velocity"]
+    print(f"{a.split}: {rep['n_agents']} agents, best-of-{rep['samples']} ADE {rep['ade']:.4f} FDE {rep['fde']:.4f} "
+          f"(constant velocity {cv['ade']:.4f}/{cv['fde']:.4f})")
+    return 0
+
+
+def _reproduce(a) -> int:
+    from bitrap.reproduce import reproduce_eth_ucy
+
+    overrides = list(a.set)
+    if a.max_epochs is not None:
+        overrides.append(f"optim.epochs={a.max_epochs}")
+    command = "bitrap " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("bitrap") else None
+    reproduce_eth_ucy(a.model, a.protocol, tuple(int(s) for s in a.seeds.split(",")), a.out, a.config,
+                      overrides, tuple(a.scenes.split(",")), a.results, a.device, command,
+                      progress=not a.no_progress)
+    print(f"table written to {a.results}")
+    return 0
+
+
+def _demo(a) -> int:
+    from bitrap.demo import run_demo
+
+    run_demo(a.out, seed=a.seed, steps=a.steps)
+    return 0
+
+
+def _bench(a) -> int:
+    from bitrap.bench import run_bench
+
+    run_bench(Path(a.out), threads=a.threads, repeats=a.repeats)
+    return 0
+
+
+def _plot(a) -> int:
+    from bitrap.api import plot_run
+
+    paths = plot_run(a.run_dir, a.split, a.out, a.agents, a.samples, a.seed, a.data_root)
+    print("\n".join(str(p) for p in paths))
+    return 0
+
+
+def _data(a) -> int:
+    from bitrap.data.download import download_dataset
+
+    files = download_dataset(a.name, Path(a.to), base_url=a.url)
+    print(f"{len(files)} files verified under {a.to}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    for h in logging.getLogger().handlers:  # run logs go to <run>/log.txt; the console gets warnings
+        h.setLevel(logging.WARNING)
+    a = _parser().parse_args(argv)
+    handler = {"train": _train, "eval": _eval, "reproduce": _reproduce, "demo": _demo, "bench": _bench,
+               "plot": _plot, "data": _data}[a.verb]
+    from bitrap.config import ConfigError
+    from bitrap.data.download import DownloadError
+    from bitrap.data.eth_ucy import DataFormatError
+
+    try:
+        return handler(a)
+    except (ConfigError, DataFormatError, DownloadError, FileNotFoundError, FileExistsError, ValueError) as e:
+        print(f"bitrap {a.verb}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,217 @@
+"""Run configuration: nested dataclasses, YAML files that set what differs, dotted overrides.
+
+An unknown key or a value of the wrong type is an error naming the key; all errors of one file
+are reported together. The resolved config travels with every run directory and checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """Invalid configuration; the message names every offending key."""
+
+
+@dataclass
+class DataConfig:
+    source: str = "eth_ucy"  # eth_ucy | simulator
+    root: str | None = None  # data root (folder holding eth_ucy/); None -> $BITRAP_DATA
+    scene: str = "eth"  # ETH-UCY held-out test scene: eth | hotel | univ | zara1 | zara2
+    protocol: str = "honest"  # honest (backward differences) | legacy (Trajectron++ central differences)
+    t_obs: int = 8  # observed steps
+    t_fut: int = 12  # predicted steps
+    min_history: int = 2  # training windows need >= this many observed steps (val/test always t_obs)
+    rotate: bool = True  # training augmentation: rotate each window by one of 24 angles (15 deg apart)
+    sim_agents: int = 600  # simulator only: walkers per split
+
+
+@dataclass
+class ModelConfig:
+    variant: str = "bitrap_np"  # bitrap_np | bitrap_d | trap_np
+    input_dim: int = 6  # position, velocity, acceleration
+    output_dim: int = 2
+    hidden: int = 256  # encoder and decoder GRU width
+    latent: int = 32  # Gaussian latent size
+    mlp: tuple[int, ...] = (128, 64)  # hidden sizes of the prior, recognition and goal MLPs
+    future_hidden: int = 32  # hidden size of the future (recognition) bi-GRU
+    decoder_input: int = 256  # width of the decoder GRU-cell inputs
+    dropout: float = 0.25
+    k_train: int = 20  # latent samples per agent in the best-of-many training loss
+    best_of_many: str = "goal"  # goal: the sample nearest the true goal scores goal and path (official);
+    # separate: minimum goal error and minimum path error taken independently (the paper's equation)
+
+
+@dataclass
+class OptimConfig:
+    lr: float = 1e-3
+    lr_decay: float = 0.999  # exponential decay per iteration
+    batch_size: int = 128
+    epochs: int = 50
+    grad_clip: float = 1.0  # clip gradients by value
+    kl_max: float = 100.0  # KL weight: sigmoid ramp 0 -> kl_max ...
+    kl_center: int = 400  # ... centred at this iteration ...
+    kl_width: float = 100.0  # ... with this width
+    kl_floor: float = 0.001  # the KL term is floored at this value (per agent)
+
+
+@dataclass
+class RunConfig:
+    seed: int = 0
+    device: str = "auto"  # auto | cpu | cuda | cuda:N
+    precision: str = "fp32"  # fp32 | bf16 (autocast for the matrix products)
+    eval_samples: int = 20  # samples per agent for validation ADE/FDE
+    select_metric: str = "ade"  # validation metric that picks the best checkpoint: ade | fde
+    threads: int = 0  # torch CPU threads; 0 = torch's default
+    max_steps: int = 0  # stop after this many optimiser steps (0 = run all epochs); for smoke runs
+
+
+@dataclass
+class Config:
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def to_dict(self) -> dict:
+        return _plain(dataclasses.asdict(self))
+
+    @classmethod
+    def from_dict(cls, d: dict, origin: str = "<dict>") -> Config:
+        cfg = cls()
+        errors: list[str] = []
+        _merge(cfg, d, "", origin, errors)
+        if errors:
+            raise ConfigError("invalid configuration:\n  " + "\n  ".join(errors))
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        checks = [
+            (self.data.source in ("eth_ucy", "simulator", "csv"), "data.source", self.data.source,
+             "eth_ucy | simulator | csv"),
+            (self.data.protocol in ("honest", "legacy"), "data.protocol", self.data.protocol,
+             "honest | legacy"),
+            (1 <= self.data.min_history <= self.data.t_obs, "data.min_history", self.data.min_history,
+             f"1..{self.data.t_obs}"),
+            (self.model.variant in ("bitrap_np", "bitrap_d", "trap_np"), "model.variant",
+             self.model.variant, "bitrap_np | bitrap_d | trap_np"),
+            (self.model.best_of_many in ("goal", "separate"), "model.best_of_many",
+             self.model.best_of_many, "goal | separate"),
+            (self.run.precision in ("fp32", "bf16"), "run.precision", self.run.precision, "fp32 | bf16"),
+            (self.run.select_metric in ("ade", "fde"), "run.select_metric", self.run.select_metric,
+             "ade | fde"),
+            (self.optim.batch_size > 0, "optim.batch_size", self.optim.batch_size, "> 0"),
+            (self.model.k_train > 0, "model.k_train", self.model.k_train, "> 0"),
+        ]
+        errors = [f"{k}={v!r}: expected {want}" for ok, k, v, want in checks if not ok]
+        if errors:
+            raise ConfigError("invalid configuration:\n  " + "\n  ".join(errors))
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def _coerce(value: Any, hint: Any, key: str) -> Any:
+    """``value`` as type ``hint``, or raise TypeError with a message naming ``key``."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(hint)
+        if value is None and type(None) in args:
+            return None
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(value, a, key)
+            except TypeError:
+                pass
+        raise TypeError(f"{key}={value!r}: expected {hint}")
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise TypeError(f"{key}={value!r}: expected a list")
+        (inner, _) = typing.get_args(hint)
+        return tuple(_coerce(v, inner, key) for v in value)
+    if hint is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    if hint is float and isinstance(value, str):  # YAML 1.1 reads '5e-4' as a string
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    if hint is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if hint in (str, bool) and isinstance(value, hint):
+        return value
+    raise TypeError(f"{key}={value!r}: expected {getattr(hint, '__name__', hint)}")
+
+
+def _merge(obj: Any, d: Any, prefix: str, origin: str, errors: list[str]) -> None:
+    if not isinstance(d, dict):
+        errors.append(f"{prefix or '<top>'} ({origin}): expected a mapping, got {d!r}")
+        return
+    hints = typing.get_type_hints(type(obj))
+    names = {f.name for f in dataclasses.fields(obj)}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if k not in names:
+            errors.append(f"{key} ({origin}): unknown key; expected one of {sorted(names)}")
+            continue
+        current = getattr(obj, k)
+        if dataclasses.is_dataclass(current):
+            _merge(current, v, key + ".", origin, errors)
+            continue
+        try:
+            setattr(obj, k, _coerce(v, hints[k], key))
+        except TypeError as e:
+            errors.append(f"{e} ({origin})")
+
+
+def set_dotted(d: dict, assignment: str) -> None:
+    """Apply ``a.b=value`` (value parsed as YAML) to the nested dict ``d``."""
+    if "=" not in assignment:
+        raise ConfigError(f"--set {assignment!r}: expected key=value")
+    key, raw = assignment.split("=", 1)
+    parts = key.strip().split(".")
+    node = d
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"--set {assignment!r}: {p} is not a section")
+    node[parts[-1]] = yaml.safe_load(raw) if raw.strip() else ""
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Defaults, then the YAML at ``path``, then ``key=value`` overrides (command line wins)."""
+    d: dict = {}
+    origin = "defaults"
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"{path}: config file not found")
+        try:
+            d = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{path}: invalid YAML: {e}") from None
+        origin = str(path)
+    for a in overrides or []:
+        set_dotted(d, a)
+    if overrides:
+        origin += " + --set"
+    return Config.from_dict(d, origin)
+
+
+def save_config(cfg: Config, path: Path) -> None:
+    path.write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))

@@ -1,0 +1,107 @@
+"""The one sample type every data source produces, and its torch batch.
+
+A source module (``eth_ucy``, ``simulator``, ...) turns raw files into :class:`TrajWindows`:
+every prediction window of a split, as numpy arrays in world units. :meth:`TrajWindows.batch`
+slices it into a :class:`TrajBatch` of model-ready tensors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from bitrap.data.features import normalised_inputs
+
+
+@dataclass
+class TrajWindows:
+    """All windows of one split (N windows).
+
+    Positions are in the source's world frame and unit (metres for bird's-eye data). Padded
+    (missing) history steps sit on the left; ``obs_len`` counts the valid ones.
+    """
+
+    obs: np.ndarray  # (N, T_obs, 2) float32; observed positions, padded steps repeat the first valid one
+    fut: np.ndarray  # (N, T_fut, 2) float32; ground-truth future positions
+    feat: np.ndarray  # (N, T_obs, 6) float32; position, velocity, acceleration (protocol-dependent), unscaled
+    obs_len: np.ndarray  # (N,) int64; valid observed steps, 1..T_obs
+    file: np.ndarray  # (N,) str; source file of the window
+    agent_id: np.ndarray  # (N,) int64; agent id inside that file
+    frame: np.ndarray  # (N,) int64; frame id of the last observed step, as written in the file
+    dt: float  # seconds per step
+    meta: dict = field(default_factory=dict)  # free-form provenance (protocol, data root, counts)
+
+    def __post_init__(self) -> None:
+        n = len(self.obs)
+        for name in ("fut", "feat", "obs_len", "file", "agent_id", "frame"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"TrajWindows.{name} has {len(getattr(self, name))} rows, obs has {n}")
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    @property
+    def t_obs(self) -> int:
+        return self.obs.shape[1]
+
+    @property
+    def t_fut(self) -> int:
+        return self.fut.shape[1]
+
+    def subset(self, index: np.ndarray) -> TrajWindows:
+        """The windows at ``index`` (an integer or boolean array), as a new TrajWindows."""
+        return TrajWindows(
+            obs=self.obs[index], fut=self.fut[index], feat=self.feat[index], obs_len=self.obs_len[index],
+            file=self.file[index], agent_id=self.agent_id[index], frame=self.frame[index], dt=self.dt,
+            meta=dict(self.meta),
+        )
+
+    def full_history(self) -> TrajWindows:
+        """Only the windows whose whole observation window is valid."""
+        return self.subset(self.obs_len == self.t_obs)
+
+    def batch(self, index: np.ndarray | slice, device: torch.device | str = "cpu") -> TrajBatch:
+        """Model-ready tensors for the windows at ``index``."""
+        feat, obs_len = self.feat[index], self.obs_len[index]
+        last = self.obs[index][:, -1]
+        return TrajBatch(
+            x=torch.from_numpy(normalised_inputs(feat, obs_len)).to(device),
+            y=torch.from_numpy(self.fut[index] - last[:, None]).to(device),
+            obs_len=torch.from_numpy(obs_len).to(device),
+            last_pos=torch.from_numpy(last).to(device),
+            dt=self.dt,
+        )
+
+
+@dataclass
+class TrajBatch:
+    """A batch of B windows as model inputs and targets."""
+
+    x: Tensor  # (B, T_obs, 6) float32; normalised inputs (see features.normalised_inputs), zero where padded
+    y: Tensor  # (B, T_fut, 2) float32; future positions relative to the last observed one, world unit
+    obs_len: Tensor  # (B,) int64; valid observed steps (left-padded)
+    last_pos: Tensor  # (B, 2) float32; last observed position, world unit
+    dt: float  # seconds per step
+
+    def to(self, device: torch.device | str) -> TrajBatch:
+        return TrajBatch(self.x.to(device), self.y.to(device), self.obs_len.to(device),
+                         self.last_pos.to(device), self.dt)
+
+    def __len__(self) -> int:
+        return self.x.shape[0]
+
+    def rotated(self, angle: Tensor) -> TrajBatch:
+        """The batch rotated about each window's last observed position by ``angle`` (B,) radians.
+
+        Inputs are relative to the last observed position (or are derivatives), so rotating every
+        2-d block of ``x`` and ``y`` is the same as rotating the scene.
+        """
+        c, s = torch.cos(angle), torch.sin(angle)
+        rot = torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)  # (B, 2, 2)
+        b, t, d = self.x.shape
+        x = torch.einsum("bij,btkj->btki", rot, self.x.view(b, t, d // 2, 2)).reshape(b, t, d)
+        y = torch.einsum("bij,btj->bti", rot, self.y)
+        return TrajBatch(x, y, self.obs_len, self.last_pos, self.dt)

@@ -1,0 +1,40 @@
+"""Trajectory metrics (world units) and the constant-velocity baseline.
+
+Shapes: N agents, K samples, T future steps, D = 2 coordinates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _check(pred: np.ndarray, gt: np.ndarray) -> None:
+    if pred.ndim != 4 or gt.ndim != 3 or pred.shape[0] != gt.shape[0] or pred.shape[2:] != gt.shape[1:]:
+        raise ValueError(f"pred has shape {pred.shape}, gt {gt.shape}: expected (N, K, T, D) and (N, T, D)")
+
+
+def displacement_errors(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Best-of-K ADE and FDE per agent: pred (N, K, T, D), gt (N, T, D) -> two (N,) arrays.
+
+    ADE is the minimum over K of the mean L2 over time; FDE, separately, the minimum over K of the
+    last-step L2 (../shared/PROTOCOLS.md "Metrics").
+    """
+    _check(pred, gt)
+    dist = np.linalg.norm(pred - gt[:, None], axis=-1)  # (N, K, T)
+    return dist.mean(-1).min(-1), dist[..., -1].min(-1)
+
+
+def ade_fde(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
+    """Mean best-of-K ADE and FDE over agents."""
+    ade, fde = displacement_errors(pred, gt)
+    return {"ade": float(ade.mean()), "fde": float(fde.mean())}
+
+
+def constant_velocity(obs: np.ndarray, t_fut: int) -> np.ndarray:
+    """Extrapolate the last observed step: obs (N, T_obs, D) -> (N, 1, T_fut, D).
+
+    Reads only the last two observed positions.
+    """
+    step = obs[:, -1] - obs[:, -2]
+    k = np.arange(1, t_fut + 1, dtype=obs.dtype)[None, :, None]
+    return (obs[:, -1][:, None] + k * step[:, None])[:, None]

@@ -1,0 +1,114 @@
+"""BiTraP with a Gaussian latent (NP), its deterministic (D) and forward-only (TraP) ablations.
+
+Yao et al., "BiTraP: Bi-directional Pedestrian Trajectory Prediction with Multi-modal Goal
+Estimation", RA-L 2021, Sec. III; protocol facts in ../shared/PROTOCOLS.md "BiTraP-NP".
+
+    x (B, T_obs, 6) --Encoder--> h (B, H)
+    z ~ p(z|h) at test, q(z|h, y) in training        (B, K, Z)   [NP, TraP]
+    goal = MLP([h, z])                                (B, K, 2)   residual from the last position
+    way-points = BidirectionalDecoder(h, goal)        (B, K, T, 2) residual
+
+Variants: ``bitrap_np`` (all of it), ``trap_np`` (no backward decoder; the forward one is
+conditioned on the goal), ``bitrap_d`` (no latent: one goal and one path per agent, L2 loss).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from bitrap.config import ModelConfig, OptimConfig
+from bitrap.data.batch import TrajBatch
+from bitrap.data.features import POSITION_SCALE
+from bitrap.models.parts import BidirectionalDecoder, Encoder, FutureEncoder, GaussianLatent, mlp
+
+
+@dataclass
+class Prediction:
+    """Sampled futures, relative to each agent's last observed position (world unit)."""
+
+    goal: Tensor  # (B, K, 2)
+    traj: Tensor  # (B, K, T, 2); traj[:, :, -1] is the decoded end point
+
+
+class BiTraP(nn.Module):
+    """One model for the three variants; ``cfg.variant`` picks which parts exist."""
+
+    def __init__(self, cfg: ModelConfig, horizon: int = 12):
+        super().__init__()
+        self.cfg, self.horizon = cfg, horizon
+        self.stochastic = cfg.variant != "bitrap_d"
+        h = cfg.hidden
+        self.encoder = Encoder(cfg.input_dim, h)
+        if self.stochastic:
+            self.future_encoder = FutureEncoder(cfg.output_dim, h, cfg.future_hidden, cfg.dropout)
+            self.latent = GaussianLatent(h, 2 * cfg.future_hidden, cfg.latent, cfg.mlp)
+        z = cfg.latent if self.stochastic else 0
+        self.goal_head = mlp([h + z, *cfg.mlp, cfg.output_dim])
+        self.decoder = BidirectionalDecoder(h, cfg.decoder_input, cfg.output_dim, horizon,
+                                            backward=cfg.variant != "trap_np")
+
+    @property
+    def latent_dim(self) -> int:
+        return self.cfg.latent if self.stochastic else 0
+
+    def _goals(self, h: Tensor, z: Tensor | None) -> Tensor:
+        if z is None:
+            return self.goal_head(h)[:, None]  # (B, 1, 2)
+        hk = h[:, None].expand(-1, z.shape[1], -1)
+        return self.goal_head(torch.cat([hk, z], dim=-1))  # (B, K, 2)
+
+    def forward(self, x: Tensor, obs_len: Tensor, noise: Tensor | None = None, samples: int = 20) -> Prediction:
+        """Predict from the prior. x: (B, T_obs, 6), obs_len: (B,), noise: (B, K, Z) standard normal
+        (drawn here when None; K = ``samples``). The deterministic variant returns K = 1."""
+        h = self.encoder(x, obs_len)
+        z = None
+        if self.stochastic:
+            if noise is None:
+                noise = torch.randn(x.shape[0], samples, self.cfg.latent, device=x.device, dtype=h.dtype)
+            mu, logvar = self.latent.prior_params(h)
+            z = self.latent.sample(mu, logvar, noise)
+        goal = self._goals(h, z)
+        return Prediction(goal=goal, traj=self.decoder(h, goal))
+
+    def loss(self, batch: TrajBatch, step: int, optim: OptimConfig) -> dict[str, Tensor]:
+        """Training loss: best-of-many L2 on goal and path + annealed KL (PROTOCOLS "BiTraP-NP")."""
+        h = self.encoder(batch.x, batch.obs_len)
+        y = batch.y  # (B, T, 2)
+        b = y.shape[0]
+        if not self.stochastic:
+            goal = self._goals(h, None)
+            traj = self.decoder(h, goal)
+            goal_l = torch.linalg.norm(goal[:, 0] - y[:, -1], dim=-1).mean()
+            traj_l = torch.linalg.norm(traj[:, 0] - y, dim=-1).sum(-1).mean()
+            return {"loss": goal_l + traj_l, "goal": goal_l, "traj": traj_l}
+        code = self.future_encoder(y / POSITION_SCALE, h)
+        mu_q, logvar_q = self.latent.posterior_params(h, code)
+        mu_p, logvar_p = self.latent.prior_params(h)
+        noise = torch.randn(b, self.cfg.k_train, self.cfg.latent, device=h.device, dtype=h.dtype)
+        goal = self._goals(h, self.latent.sample(mu_q, logvar_q, noise))  # (B, K, 2)
+        goal_err = torch.linalg.norm(goal - y[:, None, -1], dim=-1)  # (B, K)
+        if self.cfg.best_of_many == "goal":
+            # The path loss is taken at the sample nearest the true goal, so only that sample's
+            # path gets a gradient: decoding it alone gives the same loss and gradients, K times cheaper.
+            best = goal_err.detach().argmin(dim=1)
+            sel = goal[torch.arange(b), best][:, None]  # (B, 1, 2)
+            traj_l = torch.linalg.norm(self.decoder(h, sel)[:, 0] - y, dim=-1).sum(-1).mean()
+            goal_l = goal_err[torch.arange(b), best].mean()
+        else:
+            traj_err = torch.linalg.norm(self.decoder(h, goal) - y[:, None], dim=-1).sum(-1)  # (B, K)
+            traj_l = traj_err.min(dim=1).values.mean()
+            goal_l = goal_err.min(dim=1).values.mean()
+        kl = GaussianLatent.kl(mu_q.float(), logvar_q.float(), mu_p.float(), logvar_p.float())
+        kl = kl.clamp(min=optim.kl_floor).mean()
+        kl_w = kl_weight(step, optim)
+        return {"loss": goal_l + traj_l + kl_w * kl, "goal": goal_l, "traj": traj_l, "kl": kl,
+                "kl_weight": torch.tensor(kl_w)}
+
+
+def kl_weight(step: int, optim: OptimConfig) -> float:
+    """Sigmoid ramp from 0 to ``kl_max`` centred at ``kl_center`` with width ``kl_width`` (iterations)."""
+    return optim.kl_max / (1.0 + math.exp(-(step - optim.kl_center) / optim.kl_width))

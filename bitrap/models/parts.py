@@ -1,0 +1,151 @@
+"""Building blocks shared by every BiTraP variant (../shared/PROTOCOLS.md "BiTraP-NP").
+
+Shapes: B agents, K samples per agent, T_obs observed and T future steps, H hidden width.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+
+def mlp(sizes: list[int], dropout: float = 0.0) -> nn.Sequential:
+    """Linear layers of the given widths with ReLU (and optional dropout) between them."""
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+            if dropout > 0:
+                layers.append(nn.Dropout(dropout))
+    return nn.Sequential(*layers)
+
+
+class Encoder(nn.Module):
+    """Observed features -> agent state: Linear + ReLU, then a GRU over the valid steps.
+
+    x: (B, T_obs, D) left-padded, obs_len: (B,) -> h: (B, H)
+    """
+
+    def __init__(self, input_dim: int, hidden: int):
+        super().__init__()
+        self.embed = nn.Linear(input_dim, hidden)
+        self.gru = nn.GRU(hidden, hidden, batch_first=True)
+
+    def forward(self, x: Tensor, obs_len: Tensor) -> Tensor:
+        e = F.relu(self.embed(x))
+        t = x.shape[1]
+        if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or bool((obs_len == t).all()):
+            return self.gru(e)[1][0]
+        # Move the padding to the right, then pack, so padded steps never touch the state.
+        shift = (torch.arange(t, device=x.device)[None, :] + (t - obs_len)[:, None]) % t
+        e = torch.gather(e, 1, shift[..., None].expand_as(e))
+        packed = nn.utils.rnn.pack_padded_sequence(e, obs_len.cpu(), batch_first=True, enforce_sorted=False)
+        return self.gru(packed)[1][0]
+
+
+class FutureEncoder(nn.Module):
+    """Recognition-side encoding of the true future: a bidirectional GRU started from the state.
+
+    y: (B, T, 2), h: (B, H) -> (B, 2 * future_hidden)
+    """
+
+    def __init__(self, output_dim: int, hidden: int, future_hidden: int, dropout: float):
+        super().__init__()
+        self.init = nn.Linear(hidden, future_hidden)
+        self.gru = nn.GRU(output_dim, future_hidden, batch_first=True, bidirectional=True)
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, y: Tensor, h: Tensor) -> Tensor:
+        h0 = self.init(h)[None].expand(2, -1, -1).contiguous()
+        _, hn = self.gru(y, h0)  # hn: (2, B, F)
+        return self.dropout(torch.cat([hn[0], hn[1]], dim=-1))
+
+
+class GaussianLatent(nn.Module):
+    """Prior p(z|x) and recognition q(z|x,y) as diagonal Gaussians from MLPs (sigma = exp(logvar / 2))."""
+
+    def __init__(self, hidden: int, cond: int, latent: int, mlp_sizes: tuple[int, ...]):
+        super().__init__()
+        self.latent = latent
+        self.prior = mlp([hidden, *mlp_sizes, 2 * latent])
+        self.posterior = mlp([hidden + cond, *mlp_sizes, 2 * latent])
+
+    def prior_params(self, h: Tensor) -> tuple[Tensor, Tensor]:
+        mu, logvar = self.prior(h).chunk(2, dim=-1)
+        return mu, logvar
+
+    def posterior_params(self, h: Tensor, fut_code: Tensor) -> tuple[Tensor, Tensor]:
+        mu, logvar = self.posterior(torch.cat([h, fut_code], dim=-1)).chunk(2, dim=-1)
+        return mu, logvar
+
+    @staticmethod
+    def sample(mu: Tensor, logvar: Tensor, noise: Tensor) -> Tensor:
+        """z = mu + sigma * noise; mu, logvar: (B, Z), noise: (B, K, Z) -> (B, K, Z)."""
+        return mu[:, None] + torch.exp(0.5 * logvar)[:, None] * noise
+
+    @staticmethod
+    def kl(mu_q: Tensor, logvar_q: Tensor, mu_p: Tensor, logvar_p: Tensor) -> Tensor:
+        """Analytic KL(q || p) per agent: (B,)."""
+        kl = 0.5 * (logvar_p - logvar_q + (logvar_q.exp() + (mu_q - mu_p) ** 2) / logvar_p.exp() - 1.0)
+        return kl.sum(-1)
+
+
+class BidirectionalDecoder(nn.Module):
+    """Forward GRU from the agent state and backward GRU from each goal, joined per step.
+
+    The forward rollout does not depend on the sample, so it runs once per agent; only the
+    backward rollout runs per sample. With ``backward=False`` (TraP) the forward rollout is
+    instead conditioned on the goal and runs per sample.
+
+    h: (B, H), goal: (B, K, 2) residual -> (B, K, T, 2) residual way-points.
+    """
+
+    def __init__(self, hidden: int, input_size: int, output_dim: int, horizon: int, backward: bool = True):
+        super().__init__()
+        self.horizon, self.backward = horizon, backward
+        self.fwd_init = nn.Linear(hidden, hidden)
+        self.fwd_input = nn.Linear(hidden, input_size)
+        self.fwd_cell = nn.GRUCell(input_size, hidden)
+        if backward:
+            self.bwd_init = nn.Linear(hidden, hidden)
+            self.bwd_input = nn.Linear(output_dim, input_size)
+            self.bwd_cell = nn.GRUCell(input_size, hidden)
+            self.out_bwd = nn.Linear(hidden, output_dim)
+            self.out_fwd = nn.Linear(hidden, output_dim, bias=False)
+        else:
+            self.goal_input = nn.Linear(output_dim, input_size)
+            self.out_fwd = nn.Linear(hidden, output_dim)
+
+    def forward(self, h: Tensor, goal: Tensor) -> Tensor:
+        b, k, d = goal.shape
+        if not self.backward:
+            return self._forward_only(h, goal)
+        # Forward rollout, once per agent: (B, T, H).
+        fh = F.relu(self.fwd_init(h))
+        fwd = []
+        for _ in range(self.horizon):
+            fh = self.fwd_cell(F.relu(self.fwd_input(fh)), fh)
+            fwd.append(fh)
+        # Way-point = W_b [backward h] + W_f [forward h]; the forward part is per agent.
+        fwd_out = self.out_fwd(torch.stack(fwd, 1))  # (B, T, 2)
+        bh = F.relu(self.bwd_init(h))[:, None].expand(b, k, -1).reshape(b * k, -1)
+        inp = F.relu(self.bwd_input(goal.reshape(b * k, d)))
+        outs = []
+        for t in range(self.horizon - 1, -1, -1):
+            bh = self.bwd_cell(inp, bh)
+            out = self.out_bwd(bh).view(b, k, d) + fwd_out[:, None, t]
+            outs.append(out)
+            inp = F.relu(self.bwd_input(out.reshape(b * k, d)))
+        return torch.stack(outs[::-1], dim=2)  # (B, K, T, 2)
+
+    def _forward_only(self, h: Tensor, goal: Tensor) -> Tensor:
+        b, k, d = goal.shape
+        fh = F.relu(self.fwd_init(h))[:, None].expand(b, k, -1).reshape(b * k, -1)
+        g = self.goal_input(goal.reshape(b * k, d))
+        outs = []
+        for _ in range(self.horizon):
+            fh = self.fwd_cell(F.relu(self.fwd_input(fh) + g), fh)
+            outs.append(self.out_fwd(fh).view(b, k, d))
+        return torch.stack(outs, dim=2)

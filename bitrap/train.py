@@ -1,0 +1,196 @@
+"""Training: one plain loop (seed, data, model, Adam; per step: loss, backward, clip, step;
+validate each epoch; checkpoint ``last`` every epoch and ``best`` on validation).
+
+The test split is never read here: the ``best`` checkpoint is chosen on validation ADE (or FDE).
+Each epoch's shuffling and noise are seeded from (seed, epoch), so a run resumed from its
+``last`` checkpoint continues exactly as the uninterrupted run would have.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from bitrap.checkpoint import load_optimizer_state, read_meta, resolve_checkpoint, save_checkpoint
+from bitrap.config import Config, ConfigError, save_config
+from bitrap.data import TrajWindows, load_split
+from bitrap.device import autocast, resolve_device
+from bitrap.evaluate import sample_futures
+from bitrap.metrics import ade_fde
+from bitrap.models import build_model
+
+log = logging.getLogger("bitrap.train")
+
+ROTATION_ANGLES = 24
+# Keys that may differ between a run and its --resume (everything else must match the saved config).
+RESUMABLE_CHANGES = {"optim.epochs", "run.device", "run.threads", "data.root", "run.max_steps"}  # training rotations are multiples of 360/24 = 15 degrees (PROTOCOLS.md)
+
+
+@dataclass
+class RunResult:
+    run_dir: Path
+    best_epoch: int
+    best_val: dict
+    epochs_run: int
+    seconds: float
+
+
+def _git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+                              cwd=Path(__file__).parent).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _config_changes(saved: dict, now: dict, prefix: str = "") -> dict[str, tuple]:
+    """Dotted keys whose values differ between two config dicts: {key: (saved, now)}."""
+    out: dict[str, tuple] = {}
+    for k in saved.keys() | now.keys():
+        a, b = saved.get(k), now.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out.update(_config_changes(a, b, f"{prefix}{k}."))
+        elif a != b:
+            out[f"{prefix}{k}"] = (a, b)
+    return out
+
+
+def _setup_logging(run_dir: Path) -> logging.Handler:
+    handler = logging.FileHandler(run_dir / "log.txt")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    logging.getLogger("bitrap").addHandler(handler)
+    logging.getLogger("bitrap").setLevel(logging.INFO)
+    return handler
+
+
+def validate(model, windows: TrajWindows, cfg: Config, device: torch.device) -> dict:
+    """Best-of-K ADE/FDE on validation windows, with a fixed sampling seed."""
+    pred = sample_futures(model, windows, cfg.run.eval_samples, seed=12345, device=device,
+                          precision=cfg.run.precision)
+    return ade_fde(pred, windows.fut)
+
+
+def fit(cfg: Config, run_dir: str | os.PathLike, resume: bool = False, progress: bool = True,
+        train: TrajWindows | None = None, val: TrajWindows | None = None) -> RunResult:
+    """Train ``cfg`` into ``run_dir`` (config.yaml, log.txt, metrics.jsonl, checkpoints/)."""
+    run_dir = Path(run_dir)
+    ckpt_dir = run_dir / "checkpoints"
+    if not resume and (ckpt_dir / "last.json").exists():
+        raise FileExistsError(f"{run_dir}: holds a run already; pass --resume to continue it or pick "
+                              "another --out")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    handler = _setup_logging(run_dir)
+    try:
+        return _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val)
+    finally:
+        logging.getLogger("bitrap").removeHandler(handler)
+        handler.close()
+
+
+def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
+    t_start = time.perf_counter()
+    if cfg.run.threads > 0:
+        torch.set_num_threads(cfg.run.threads)
+    device = resolve_device(cfg.run.device)
+    torch.manual_seed(cfg.run.seed)
+    train = train if train is not None else load_split(cfg.data, "train", cfg.run.seed)
+    val = val if val is not None else load_split(cfg.data, "val", cfg.run.seed)
+    if len(train) == 0 or len(val) == 0:
+        raise ValueError(f"empty split: {len(train)} training and {len(val)} validation windows")
+    model = build_model(cfg.model, cfg.data.t_fut).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr)
+    start_epoch, step, best_val, best_epoch = 0, 0, math.inf, -1
+    if resume and (ckpt_dir / "last.json").exists():
+        weights = resolve_checkpoint(run_dir, "last")
+        meta = read_meta(weights)
+        changed = _config_changes(meta["config"], cfg.to_dict())
+        if set(changed) - RESUMABLE_CHANGES:
+            raise ConfigError(f"{run_dir}: --resume with a different config: "
+                              + ", ".join(f"{k}: saved {a!r}, now {b!r}" for k, (a, b) in changed.items())
+                              + f" (only {sorted(RESUMABLE_CHANGES)} may change on resume)")
+        from safetensors.torch import load_file
+
+        model.load_state_dict(load_file(str(weights)))
+        load_optimizer_state(weights, optimizer, meta)
+        start_epoch, step = meta["epoch"] + 1, meta["step"]
+        best_val, best_epoch = meta["best_val"], meta["best_epoch"]
+        log.info("resumed from %s at epoch %d, step %d", weights, start_epoch, step)
+    elif resume:
+        log.info("--resume given but %s has no checkpoint: starting from scratch", run_dir)
+    save_config(cfg, run_dir / "config.yaml")
+    log.info("config: %s", json.dumps(cfg.to_dict()))
+    log.info("data: %d training windows, %d validation windows; %d parameters; device %s", len(train),
+             len(val), sum(p.numel() for p in model.parameters()), device)
+    commit = _git_commit()
+    n_batches = math.ceil(len(train) / cfg.optim.batch_size)
+    epoch = start_epoch - 1
+    for epoch in range(start_epoch, cfg.optim.epochs):
+        model.train()
+        gen = torch.Generator().manual_seed(cfg.run.seed * 100_003 + epoch)
+        torch.manual_seed(cfg.run.seed * 100_003 + epoch)
+        order = torch.randperm(len(train), generator=gen).numpy()
+        sums: dict[str, float] = {}
+        t0 = time.perf_counter()
+        bar = tqdm(range(n_batches), desc=f"epoch {epoch + 1}/{cfg.optim.epochs}", unit="it",
+                   disable=not progress, leave=False)
+        for i in bar:
+            batch = train.batch(np.sort(order[i * cfg.optim.batch_size:(i + 1) * cfg.optim.batch_size]),
+                                device)
+            if cfg.data.rotate:
+                k = torch.randint(ROTATION_ANGLES, (len(batch),), generator=gen)
+                batch = batch.rotated((k * (2 * math.pi / ROTATION_ANGLES)).to(device))
+            for g in optimizer.param_groups:  # exponential decay per iteration
+                g["lr"] = cfg.optim.lr * cfg.optim.lr_decay ** step
+            with autocast(device, cfg.run.precision):
+                losses = model.loss(batch, step, cfg.optim)
+            optimizer.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            torch.nn.utils.clip_grad_value_(model.parameters(), cfg.optim.grad_clip)
+            optimizer.step()
+            step += 1
+            for k_, v in losses.items():
+                sums[k_] = sums.get(k_, 0.0) + float(v.detach())
+            if i % 20 == 0:
+                bar.set_postfix(loss=f"{float(losses['loss'].detach()):.3f}")
+            if cfg.run.max_steps and step >= cfg.run.max_steps:
+                break
+        bar.close()
+        if not all(math.isfinite(v) for v in sums.values()):
+            raise FloatingPointError(f"non-finite training loss in epoch {epoch}: {sums}")
+        done = i + 1
+        train_s = time.perf_counter() - t0
+        val_metrics = validate(model, val, cfg, device)
+        record = {"epoch": epoch, "step": step, **{f"train_{k}": v / done for k, v in sums.items()},
+                  **{f"val_{k}": v for k, v in val_metrics.items()},
+                  "lr": optimizer.param_groups[0]["lr"], "train_seconds": round(train_s, 2),
+                  "ms_per_step": round(1000 * train_s / done, 1)}
+        score = val_metrics[cfg.run.select_metric]
+        meta = {"epoch": epoch, "step": step, "val": val_metrics, "git_commit": commit, "seed": cfg.run.seed}
+        if score < best_val:
+            best_val, best_epoch = score, epoch
+            save_checkpoint(ckpt_dir, "best", model, cfg, {**meta, "selected_on": f"val_{cfg.run.select_metric}"})
+        save_checkpoint(ckpt_dir, "last", model, cfg, {**meta, "best_val": best_val, "best_epoch": best_epoch},
+                        optimizer)
+        with open(run_dir / "metrics.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+        log.info("epoch %d: train loss %.4f, val ADE %.4f FDE %.4f (best epoch %d), %.0f ms/step", epoch,
+                 record["train_loss"], val_metrics["ade"], val_metrics["fde"], best_epoch, record["ms_per_step"])
+        if progress:
+            tqdm.write(f"epoch {epoch + 1}/{cfg.optim.epochs}: loss {record['train_loss']:.3f}  "
+                       f"val ADE {val_metrics['ade']:.3f} FDE {val_metrics['fde']:.3f}  "
+                       f"({record['ms_per_step']:.0f} ms/step)")
+        if cfg.run.max_steps and step >= cfg.run.max_steps:
+            break
+    best_meta = read_meta(resolve_checkpoint(run_dir, "best")) if best_epoch >= 0 else {}
+    return RunResult(run_dir, best_epoch, best_meta.get("val", {}), epoch + 1 - start_epoch,
+                     time.perf_counter() - t_start)

@@ -1,0 +1,39 @@
+# BiTraP-NP on ETH-UCY, leave-one-scene-out (Yao et al., RA-L 2021, Table II).
+#   bitrap train configs/eth_ucy/bitrap_np.yaml --set data.scene=hotel --out runs/np_hotel
+#   bitrap train configs/eth_ucy/bitrap_np.yaml --set data.scene=hotel --set data.protocol=legacy --out runs/np_hotel_legacy
+#   bitrap reproduce eth_ucy --model bitrap_np --protocol honest
+# Only what differs from the dataclass defaults (bitrap/config.py) would need to be here; the
+# settings that define the paper's model are repeated for the reader.
+data:
+  source: eth_ucy
+  scene: eth
+  protocol: honest        # honest | legacy (the Trajectron++ leak, for reproducing published numbers only)
+  min_history: 2          # training windows with >= 2 observed steps; val/test need all 8
+  rotate: true            # one of 24 rotations per training window
+model:
+  variant: bitrap_np
+  hidden: 256
+  latent: 32
+  mlp: [128, 64]
+  future_hidden: 32
+  decoder_input: 256
+  dropout: 0.25
+  k_train: 20
+  best_of_many: goal
+optim:
+  lr: 1.0e-3
+  lr_decay: 0.999         # per iteration
+  batch_size: 128
+  # The official 50 epochs are not needed: with lr decaying 0.999 per step the rate is below
+  # 1e-5 after ~4600 steps (~16 epochs here), and validation ADE stops moving (see docs/results.md).
+  epochs: 20
+  grad_clip: 1.0
+  kl_max: 100.0
+  kl_center: 400
+  kl_width: 100.0
+  kl_floor: 0.001
+run:
+  seed: 0
+  precision: fp32        # bf16 autocast is ~10% faster here with the same validation ADE (docs/results.md)
+  eval_samples: 20
+  select_metric: ade

@@ -1,0 +1,151 @@
+"""One contract over every model variant (in the spirit of scikit-learn's check_estimator)."""
+
+import numpy as np
+import pytest
+import torch
+
+from bitrap.config import Config
+from bitrap.data.batch import TrajBatch
+from bitrap.data.simulator import simulate_windows
+from bitrap.models import VARIANTS, build_model
+
+
+def small_cfg(variant: str) -> Config:
+    cfg = Config()
+    m = cfg.model
+    m.variant, m.hidden, m.latent, m.mlp, m.future_hidden, m.decoder_input, m.k_train = (
+        variant, 32, 8, (32, 16), 8, 16, 6)
+    m.dropout = 0.0
+    return cfg
+
+
+def random_batch(b=5, seed=0, full=False):
+    g = torch.Generator().manual_seed(seed)
+    obs_len = torch.full((b,), 8) if full else torch.randint(2, 9, (b,), generator=g)
+    x = torch.randn(b, 8, 6, generator=g)
+    pad = torch.arange(8)[None, :] < (8 - obs_len)[:, None]
+    x[pad] = 0
+    return TrajBatch(x, torch.randn(b, 12, 2, generator=g), obs_len, torch.zeros(b, 2), 0.4)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_shapes_and_finite_loss(variant):
+    cfg = small_cfg(variant)
+    model = build_model(cfg.model)
+    batch = random_batch()
+    pred = model(batch.x, batch.obs_len, samples=7)
+    k = 7 if model.stochastic else 1
+    assert pred.goal.shape == (5, k, 2) and pred.traj.shape == (5, k, 12, 2)
+    losses = model.loss(batch, step=0, optim=cfg.optim)
+    assert all(torch.isfinite(v) for v in losses.values())
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_gradients_reach_every_parameter(variant):
+    cfg = small_cfg(variant)
+    cfg.optim.kl_center = 0  # KL weight already large at step 0, so the prior gets gradients
+    model = build_model(cfg.model)
+    model.loss(random_batch(16), step=1000, optim=cfg.optim)["loss"].backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
+    assert not missing
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_same_seed_same_output_and_no_grad_eval(variant):
+    cfg = small_cfg(variant)
+    model = build_model(cfg.model).eval()
+    batch = random_batch()
+    with torch.no_grad():
+        torch.manual_seed(3)
+        a = model(batch.x, batch.obs_len, samples=4).traj
+        torch.manual_seed(3)
+        b = model(batch.x, batch.obs_len, samples=4).traj
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert not a.requires_grad
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_padding_does_not_change_the_encoding(variant):
+    model = build_model(small_cfg(variant).model).eval()
+    batch = random_batch(4, full=True)
+    short_len = torch.tensor([3, 3, 3, 3])
+    x_pad = batch.x.clone()
+    x_pad[:, :5] = 0
+    x_garbage = x_pad.clone()
+    x_garbage[:, :5] = 99.0  # padded steps must be ignored whatever they hold
+    h1 = model.encoder(x_pad, short_len)
+    h2 = model.encoder(x_garbage, short_len)
+    h3 = model.encoder(batch.x[:, 5:], torch.tensor([3, 3, 3, 3]))
+    torch.testing.assert_close(h1, h2)
+    torch.testing.assert_close(h1, h3, atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_translating_the_world_translates_predictions(variant):
+    from bitrap.evaluate import sample_futures
+
+    model = build_model(small_cfg(variant).model).eval()
+    w = simulate_windows("test", n_agents=4, seed=1)
+    shifted = w.subset(np.arange(len(w)))
+    offset = np.array([123.0, -45.0], np.float32)
+    shifted.obs = w.obs + offset
+    shifted.fut = w.fut + offset
+    shifted.feat = w.feat.copy()
+    shifted.feat[..., 0:2] += offset
+    a = sample_futures(model, w, samples=3, seed=0)
+    b = sample_futures(model, shifted, samples=3, seed=0)
+    np.testing.assert_allclose(b - offset, a, atol=1e-4)
+
+
+def test_goal_selected_decoding_matches_decoding_every_sample():
+    """Decoding only the sample nearest the true goal gives the official loss and its gradients."""
+    cfg = small_cfg("bitrap_np")
+    model = build_model(cfg.model)
+    batch = random_batch(6)
+
+    def reference_loss():
+        # Decode all K samples, then pick the goal-nearest one (the official way).
+        from bitrap.data.features import POSITION_SCALE
+        from bitrap.models.parts import GaussianLatent
+
+        h = model.encoder(batch.x, batch.obs_len)
+        code = model.future_encoder(batch.y / POSITION_SCALE, h)
+        mu_q, lv_q = model.latent.posterior_params(h, code)
+        mu_p, lv_p = model.latent.prior_params(h)
+        noise = torch.randn(6, cfg.model.k_train, cfg.model.latent)
+        goal = model._goals(h, GaussianLatent.sample(mu_q, lv_q, noise))
+        traj = model.decoder(h, goal)
+        goal_err = torch.linalg.norm(goal - batch.y[:, None, -1], dim=-1)
+        best = goal_err.argmin(1)
+        r = torch.arange(6)
+        traj_err = torch.linalg.norm(traj[r, best] - batch.y, dim=-1).sum(-1)
+        kl = GaussianLatent.kl(mu_q, lv_q, mu_p, lv_p).clamp(min=cfg.optim.kl_floor).mean()
+        from bitrap.models.bitrap import kl_weight
+
+        return goal_err[r, best].mean() + traj_err.mean() + kl_weight(10, cfg.optim) * kl
+
+    torch.manual_seed(0)
+    ours = model.loss(batch, 10, cfg.optim)["loss"]
+    g_ours = torch.autograd.grad(ours, list(model.parameters()), allow_unused=True)
+    torch.manual_seed(0)
+    ref = reference_loss()
+    g_ref = torch.autograd.grad(ref, list(model.parameters()), allow_unused=True)
+    torch.testing.assert_close(ours, ref)
+    for a, b in zip(g_ours, g_ref):
+        if a is None or b is None:
+            assert a is None and b is None
+        else:
+            torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
+
+
+def test_separate_best_of_many_is_not_larger_than_goal_selected():
+    cfg = small_cfg("bitrap_np")
+    model = build_model(cfg.model)
+    batch = random_batch(8)
+    torch.manual_seed(0)
+    a = model.loss(batch, 0, cfg.optim)
+    cfg.model.best_of_many = "separate"
+    torch.manual_seed(0)
+    b = model.loss(batch, 0, cfg.optim)
+    assert float(b["traj"].detach()) <= float(a["traj"].detach()) + 1e-6
+    torch.testing.assert_close(a["goal"], b["goal"])

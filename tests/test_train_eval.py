@@ -1,0 +1,83 @@
+"""End to end on the simulator: train, resume, evaluate, CLI."""
+
+import json
+
+import numpy as np
+import pytest
+from safetensors.torch import load_file
+
+from bitrap.cli import main
+from bitrap.config import load_config
+from bitrap.evaluate import evaluate_run
+from bitrap.train import fit
+
+
+def test_run_directory_contents(tmp_path, tiny_overrides):
+    cfg = load_config(None, tiny_overrides)
+    res = fit(cfg, tmp_path / "run", progress=False)
+    run = tmp_path / "run"
+    for name in ("config.yaml", "log.txt", "metrics.jsonl", "checkpoints/best.safetensors",
+                 "checkpoints/best.json", "checkpoints/last.safetensors", "checkpoints/last.optim.safetensors"):
+        assert (run / name).is_file(), name
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in lines] == [0, 1]
+    assert res.best_epoch == min(range(2), key=lambda e: lines[e]["val_ade"])
+    assert load_config(run / "config.yaml").to_dict() == cfg.to_dict()
+    with pytest.raises(FileExistsError, match="--resume"):
+        fit(cfg, run, progress=False)
+
+
+def test_resume_continues_exactly(tmp_path, tiny_overrides):
+    cfg = load_config(None, [*tiny_overrides, "optim.epochs=3"])
+    fit(cfg, tmp_path / "straight", progress=False)
+    cfg1 = load_config(None, [*tiny_overrides, "optim.epochs=1"])
+    fit(cfg1, tmp_path / "cut", progress=False)  # a run "killed" after its first epoch ...
+    fit(cfg, tmp_path / "cut", resume=True, progress=False)  # ... and resumed to the end
+    a = load_file(str(tmp_path / "straight/checkpoints/last.safetensors"))
+    b = load_file(str(tmp_path / "cut/checkpoints/last.safetensors"))
+    for k in a:
+        np.testing.assert_array_equal(a[k].numpy(), b[k].numpy(), err_msg=k)
+    va = [json.loads(x)["val_ade"] for x in (tmp_path / "straight/metrics.jsonl").read_text().splitlines()]
+    vb = [json.loads(x)["val_ade"] for x in (tmp_path / "cut/metrics.jsonl").read_text().splitlines()]
+    assert va == vb
+
+
+def test_eval_is_deterministic_and_writes_report_and_samples(tmp_path, tiny_overrides):
+    run = tmp_path / "run"
+    fit(load_config(None, tiny_overrides), run, progress=False)
+    r1 = evaluate_run(run, "test", samples=6, seed=4, report=tmp_path / "r1.json",
+                      save_samples=tmp_path / "s1.npz", progress=False)
+    r2 = evaluate_run(run, "test", samples=6, seed=4, save_samples=tmp_path / "s2.npz", progress=False)
+    assert r1["ade"] == r2["ade"] and r1["fde"] == r2["fde"]
+    rep = json.loads((tmp_path / "r1.json").read_text())
+    for key in ("ade", "fde", "n_agents", "samples", "protocol", "seed"):
+        assert key in rep
+    assert rep["protocol"]["feature_mode"] == "honest" and rep["protocol"]["checkpoint"] == "best"
+    s1, s2 = np.load(tmp_path / "s1.npz"), np.load(tmp_path / "s2.npz")
+    n = rep["n_agents"]
+    assert s1["obs"].shape == (n, 8, 2) and s1["gt"].shape == (n, 12, 2) and s1["pred"].shape == (n, 6, 12, 2)
+    assert s1["file"].shape == s1["agent_id"].shape == s1["frame"].shape == (n,)
+    np.testing.assert_array_equal(s1["pred"], s2["pred"])
+    r3 = evaluate_run(run, "test", samples=6, seed=5, progress=False)
+    assert r3["ade"] != r1["ade"]
+
+
+def test_cli_train_eval(tmp_path, tiny_overrides, capsys):
+    run = tmp_path / "cli_run"
+    args = ["train", "configs/eth_ucy/bitrap_np.yaml", "--out", str(run), "--max-epochs", "1", "--no-progress"]
+    for o in tiny_overrides:
+        args += ["--set", o]
+    assert main(args) == 0
+    assert load_config(run / "config.yaml").optim.epochs == 1
+    assert main(["eval", str(run), "--samples", "4", "--report", str(tmp_path / "r.json")]) == 0
+    assert "best-of-4 ADE" in capsys.readouterr().out
+    assert main(["train", "configs/eth_ucy/bitrap_np.yaml", "--out", str(tmp_path / "x"),
+                 "--set", "optim.lr=fast"]) == 2
+    assert "optim.lr='fast': expected float" in capsys.readouterr().err
+
+
+def test_cli_legacy_protocol_is_kept_by_eval(tmp_path, tiny_overrides):
+    run = tmp_path / "legacy"
+    fit(load_config(None, [*tiny_overrides, "data.protocol=legacy", "optim.epochs=1"]), run, progress=False)
+    rep = evaluate_run(run, "test", samples=3, progress=False)
+    assert rep["protocol"]["feature_mode"] == "legacy" and "LEAKS" in rep["protocol"]["features"]
