@@ -31,9 +31,9 @@ from bitrap.models import build_model
 
 log = logging.getLogger("bitrap.train")
 
-ROTATION_ANGLES = 24
+ROTATION_ANGLES = 24  # training rotations are multiples of 360/24 = 15 degrees (PROTOCOLS.md)
 # Keys that may differ between a run and its --resume (everything else must match the saved config).
-RESUMABLE_CHANGES = {"optim.epochs", "run.device", "run.threads", "data.root", "run.max_steps"}  # training rotations are multiples of 360/24 = 15 degrees (PROTOCOLS.md)
+RESUMABLE_CHANGES = {"optim.epochs", "run.device", "run.threads", "data.root", "run.max_steps"}
 
 
 @dataclass
