@@ -1,0 +1,57 @@
+import numpy as np
+import pytest
+from scipy.stats import gaussian_kde
+
+from bitrap.kde import kde_log_likelihood, kde_nll
+
+
+@pytest.mark.parametrize("d", [2, 4])
+def test_matches_scipy_on_random_and_near_degenerate_clouds(d):
+    rng = np.random.default_rng(0)
+    groups, points = [], []
+    for i in range(12):
+        n = 50 + 37 * i
+        x = rng.normal(size=(n, d)) @ rng.normal(size=(d, d))
+        if i % 3 == 1:  # nearly on a line (or hyper-plane): tiny spread in one direction
+            x[:, -1] = x[:, 0] * 2.0 + 1e-4 * rng.normal(size=n)
+        if i % 3 == 2:  # tight cloud far from the origin
+            x = 1e-3 * x + 50.0
+        groups.append(x)
+        points.append(x[0] + 0.3 * (x[1] - x[0]))  # inside the cloud, also for near-degenerate ones
+        groups.append(x)
+        points.append(x.mean(0) + rng.normal(scale=0.5 * x.std(0), size=d))
+    for x, p in zip(groups, points):
+        ours = kde_log_likelihood(x[None], p[None])[0]
+        ref = gaussian_kde(x.T).logpdf(p)[0]
+        # 1e-4 absolute wherever the value can matter (far below the -20 clip is still checked,
+        # relatively: there float64 round-off of an ill-conditioned covariance dominates).
+        assert abs(ours - ref) < 1e-4 or (ref < -1e3 and abs(ours - ref) < 1e-5 * abs(ref)), (ours, ref)
+
+
+def test_batched_equals_one_by_one():
+    rng = np.random.default_rng(1)
+    s = rng.normal(size=(7, 300, 2))
+    p = rng.normal(size=(7, 2))
+    batched = kde_log_likelihood(s, p, chunk=3)
+    single = [kde_log_likelihood(s[i:i + 1], p[i:i + 1])[0] for i in range(7)]
+    np.testing.assert_allclose(batched, single, rtol=1e-12)
+
+
+def test_collapsed_cloud_is_finite_and_clipped():
+    s = np.ones((1, 100, 2))
+    ll = kde_log_likelihood(s, np.array([[5.0, 5.0]]))
+    assert np.isfinite(ll).all() or ll[0] == -np.inf
+    r = kde_nll(np.ones((1, 100, 3, 2)), np.full((1, 3, 2), 5.0))
+    assert r["anll"] == pytest.approx(20.0) and r["fnll"] == pytest.approx(20.0)
+
+
+def test_nll_shapes_and_values():
+    rng = np.random.default_rng(2)
+    pred = rng.normal(size=(3, 400, 4, 2))
+    gt = np.zeros((3, 4, 2))
+    r = kde_nll(pred, gt)
+    assert len(r["nll_per_step"]) == 4 and r["fnll"] == r["nll_per_step"][-1]
+    # density of a standard normal at the origin: log(1 / 2pi) ~ -1.84; the KDE smooths a bit wider
+    assert 1.5 < r["anll"] < 2.3
+    with pytest.raises(ValueError, match=r"expected \(N, K, T, d\)"):
+        kde_nll(pred[0], gt)
