@@ -16,7 +16,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from bitrap.config import Config
-from bitrap.models import BiTraP, build_model
+from bitrap.models import BiTraP, BiTraPGMM, build_model
 
 
 def _atomic(path: Path, write) -> None:
@@ -65,12 +65,12 @@ def read_meta(weights: Path) -> dict:
         raise ValueError(f"{weights.with_suffix('.json')}: invalid JSON ({e})") from None
 
 
-def load_model(source: str | os.PathLike, name: str = "best") -> tuple[BiTraP, Config, dict]:
+def load_model(source: str | os.PathLike, name: str = "best") -> tuple[BiTraP | BiTraPGMM, Config, dict]:
     """Rebuild a model from its checkpoint alone: (model in eval mode, config, sidecar metadata)."""
     weights = resolve_checkpoint(source, name)
     meta = read_meta(weights)
     cfg = Config.from_dict(meta["config"], origin=str(weights.with_suffix(".json")))
-    model = build_model(cfg.model, cfg.data.t_fut)
+    model = build_model(cfg.model, cfg.data.t_fut, dt=float(meta.get("dt", 0.4)))
     state = load_file(str(weights))
     missing, unexpected = model.load_state_dict(state, strict=False)
     if missing or unexpected:

@@ -47,12 +47,14 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--checkpoint", default="best", choices=["best", "last"])
     e.add_argument("--report", help="write the metrics JSON here")
     e.add_argument("--save-samples", help="write obs/gt/pred (world frame) to this .npz")
+    e.add_argument("--nll", action="store_true", help="also KDE-NLL (anll, fnll, per step) from --nll-samples")
+    e.add_argument("--nll-samples", type=int, default=2000)
     e.add_argument("--data-root")
     e.add_argument("--device", default="auto")
 
     r = add("reproduce", "train and evaluate a paper setting on every scene, write docs/results.md")
     r.add_argument("benchmark", choices=["eth_ucy"])
-    r.add_argument("--model", default="bitrap_np", choices=["bitrap_np", "trap_np", "bitrap_d"])
+    r.add_argument("--model", default="bitrap_np", choices=["bitrap_np", "bitrap_gmm", "trap_np", "bitrap_d"])
     r.add_argument("--protocol", default="honest", choices=["honest", "legacy"])
     r.add_argument("--seeds", default="0", help="comma-separated seeds")
     r.add_argument("--scenes", default="eth,hotel,univ,zara1,zara2")
@@ -118,10 +120,15 @@ def _eval(a) -> int:
     from bitrap.evaluate import evaluate_run
 
     rep = evaluate_run(a.run_dir, a.split, a.samples, a.seed, a.checkpoint, a.device, a.data_root,
-                       a.report, a.save_samples)
+                       a.report, a.save_samples, nll=a.nll, nll_samples=a.nll_samples)
     cv = rep["constant_velocity"]
     print(f"{a.split}: {rep['n_agents']} agents, best-of-{rep['samples']} ADE {rep['ade']:.4f} FDE {rep['fde']:.4f} "
           f"(constant velocity {cv['ade']:.4f}/{cv['fde']:.4f})")
+    if "fde_ml" in rep:
+        print(f"most-likely path: ADE {rep['ade_ml']:.4f} FDE {rep['fde_ml']:.4f}")
+    if a.nll:
+        print(f"KDE-NLL ({rep['nll_samples']} samples): ANLL {rep['anll']:.3f} FNLL {rep['fnll']:.3f} "
+              f"({rep['nll_seconds_sampling']} s sampling, {rep['nll_seconds_kde']} s KDE)")
     return 0
 
 

@@ -35,7 +35,7 @@ class DataConfig:
 
 @dataclass
 class ModelConfig:
-    variant: str = "bitrap_np"  # bitrap_np | bitrap_d | trap_np
+    variant: str = "bitrap_np"  # bitrap_np | bitrap_gmm | bitrap_d | trap_np
     input_dim: int = 6  # position, velocity, acceleration
     output_dim: int = 2
     hidden: int = 256  # encoder and decoder GRU width
@@ -47,6 +47,9 @@ class ModelConfig:
     k_train: int = 20  # latent samples per agent in the best-of-many training loss
     best_of_many: str = "goal"  # goal: the sample nearest the true goal scores goal and path (official);
     # separate: minimum goal error and minimum path error taken independently (the paper's equation)
+    components: int = 25  # GMM only: categorical latent size (official: 25)
+    bi_loss: bool = True  # GMM only: add the backward NLL (False = the paper's "without bi-loss" ablation)
+    mi_weight: float = 1.0  # GMM only: weight of the batch mutual information subtracted from the loss
 
 
 @dataclass
@@ -60,6 +63,10 @@ class OptimConfig:
     kl_center: int = 400  # ... centred at this iteration ...
     kl_width: float = 100.0  # ... with this width
     kl_floor: float = 0.001  # the KL term is floored at this value (per agent)
+    zclip_start: float = 0.05  # GMM only: |logit| clip ramped by a sigmoid from this ...
+    zclip_max: float = 5.0  # ... to this ...
+    zclip_center: int = 300  # ... centred at this iteration ...
+    zclip_width: float = 60.0  # ... with this width
 
 
 @dataclass
@@ -101,8 +108,8 @@ class Config:
              "honest | legacy"),
             (1 <= self.data.min_history <= self.data.t_obs, "data.min_history", self.data.min_history,
              f"1..{self.data.t_obs}"),
-            (self.model.variant in ("bitrap_np", "bitrap_d", "trap_np"), "model.variant",
-             self.model.variant, "bitrap_np | bitrap_d | trap_np"),
+            (self.model.variant in ("bitrap_np", "bitrap_gmm", "bitrap_d", "trap_np"), "model.variant",
+             self.model.variant, "bitrap_np | bitrap_gmm | bitrap_d | trap_np"),
             (self.model.best_of_many in ("goal", "separate"), "model.best_of_many",
              self.model.best_of_many, "goal | separate"),
             (self.run.precision in ("fp32", "bf16"), "run.precision", self.run.precision, "fp32 | bf16"),

@@ -6,6 +6,7 @@ import json
 import os
 import time
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -15,47 +16,80 @@ from bitrap.checkpoint import load_model
 from bitrap.config import Config
 from bitrap.data import TrajWindows, load_split
 from bitrap.device import autocast, resolve_device
+from bitrap.kde import kde_nll_per_agent
 from bitrap.metrics import ade_fde, constant_velocity
-from bitrap.models import BiTraP
+from bitrap.models import BiTraP, BiTraPGMM
 
 
 @torch.no_grad()
-def sample_futures(model: BiTraP, windows: TrajWindows, samples: int = 20, seed: int = 0,
-                   batch_size: int = 256, device: torch.device | str = "cpu",
-                   precision: str = "fp32", progress: bool = False) -> np.ndarray:
-    """Sampled futures in the world frame: (N, K, T, 2) float32 (K = 1 for deterministic models).
+def iter_samples(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: int = 20, seed: int = 0,
+                 batch_size: int = 256, device: torch.device | str = "cpu", precision: str = "fp32",
+                 progress: bool = False, desc: str = "sampling") -> Iterator[tuple[slice, np.ndarray]]:
+    """Yield (window slice, sampled futures (b, K, T, 2) in the world frame) batch by batch.
 
-    The latent noise comes from one generator seeded with ``seed`` and drawn batch by batch in
-    window order, so the same seed gives the same samples whatever the device.
+    All draws come from one CPU generator seeded with ``seed`` and consumed in window order, so
+    the same seed gives the same samples whatever the device or batch split of the caller.
     """
     from tqdm import tqdm
 
     model.eval()
     device = torch.device(device)
     gen = torch.Generator().manual_seed(seed)
-    out = []
     starts = range(0, len(windows), batch_size)
-    for s in tqdm(starts, desc="sampling", unit="batch", disable=not progress, leave=False):
-        b = windows.batch(slice(s, s + batch_size), device)
-        noise = None
-        if model.stochastic:
-            noise = torch.randn(len(b), samples, model.latent_dim, generator=gen).to(device)
+    for s in tqdm(starts, desc=desc, unit="batch", disable=not progress, leave=False):
+        sl = slice(s, s + batch_size)
+        b = windows.batch(sl, device)
         with autocast(device, precision):
-            pred = model(b.x, b.obs_len, noise=noise, samples=samples)
-        out.append((pred.traj.float() + b.last_pos[:, None, None]).cpu().numpy())
+            pred = model(b.x, b.obs_len, samples=samples, generator=gen)
+        yield sl, (pred.traj.float() + b.last_pos[:, None, None]).cpu().numpy()
+
+
+def sample_futures(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: int = 20, seed: int = 0,
+                   batch_size: int = 256, device: torch.device | str = "cpu",
+                   precision: str = "fp32", progress: bool = False) -> np.ndarray:
+    """Sampled futures in the world frame: (N, K, T, 2) float32 (K = 1 for deterministic models)."""
+    out = [p for _, p in iter_samples(model, windows, samples, seed, batch_size, device, precision, progress)]
     if not out:
         return np.zeros((0, samples, windows.t_fut, 2), np.float32)
     return np.concatenate(out)
 
 
+def kde_nll_of_model(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: int = 2000, seed: int = 0,
+                     device: torch.device | str = "cpu", precision: str = "fp32", batch_size: int = 16,
+                     progress: bool = False) -> dict:
+    """KDE-NLL of the ground truth under ``samples`` sampled futures per agent, streamed in batches.
+
+    Returns ``anll``, ``fnll``, ``nll_per_step`` (see :func:`bitrap.kde.kde_nll`) plus the seconds
+    spent sampling and fitting the KDEs.
+    """
+    per_agent, t_sample, t_kde = [], 0.0, 0.0
+    it = iter_samples(model, windows, samples, seed, batch_size, device, precision, progress, desc="KDE-NLL")
+    while True:
+        t0 = time.perf_counter()
+        nxt = next(it, None)
+        t_sample += time.perf_counter() - t0
+        if nxt is None:
+            break
+        sl, pred = nxt
+        t0 = time.perf_counter()
+        per_agent.append(kde_nll_per_agent(pred, windows.fut[sl]))
+        t_kde += time.perf_counter() - t0
+    nll = np.concatenate(per_agent)  # (N, T)
+    per_step = nll.mean(0)
+    return {"anll": float(per_step.mean()), "fnll": float(per_step[-1]), "nll_per_step": per_step.tolist(),
+            "nll_samples": samples, "nll_seconds_sampling": round(t_sample, 1), "nll_seconds_kde": round(t_kde, 1)}
+
+
 def evaluate_run(run_dir: str | os.PathLike, split: str = "test", samples: int = 20, seed: int = 0,
                  checkpoint: str = "best", device: str = "auto", data_root: str | None = None,
                  report: str | os.PathLike | None = None, save_samples: str | os.PathLike | None = None,
-                 progress: bool = True) -> dict:
+                 progress: bool = True, nll: bool = False, nll_samples: int = 2000) -> dict:
     """Evaluate a run's checkpoint on ``split`` with the protocol it was trained with.
 
     Returns (and optionally writes as JSON) the report: ``ade``, ``fde``, ``n_agents``,
-    ``samples``, the constant-velocity baseline on the same windows, and a ``protocol`` object.
+    ``samples``, the constant-velocity baseline on the same windows, and a ``protocol`` object;
+    with ``nll`` also ``anll``, ``fnll`` and ``nll_per_step`` from ``nll_samples`` samples; for the
+    GMM also ``fde_ml`` / ``ade_ml`` of the most-likely path (highest-weight component's mean).
     """
     model, cfg, meta = load_model(run_dir, checkpoint)
     if data_root is not None:
@@ -73,11 +107,27 @@ def evaluate_run(run_dir: str | os.PathLike, split: str = "test", samples: int =
         "constant_velocity": ade_fde(constant_velocity(windows.obs, windows.t_fut), windows.fut),
         "protocol": protocol_record(cfg, meta, checkpoint, windows),
     }
+    if isinstance(model, BiTraPGMM):
+        result.update({f"{k}_ml": v for k, v in ade_fde(most_likely_paths(model, windows, dev), windows.fut).items()})
+    if nll:
+        result.update(kde_nll_of_model(model, windows, nll_samples, seed, dev, cfg.run.precision,
+                                       progress=progress))
     if report is not None:
         _write_atomic(Path(report), json.dumps(result, indent=2))
     if save_samples is not None:
         save_samples_npz(Path(save_samples), windows, pred)
     return result
+
+
+@torch.no_grad()
+def most_likely_paths(model: BiTraPGMM, windows: TrajWindows, device: torch.device | str = "cpu",
+                      batch_size: int = 256) -> np.ndarray:
+    """GMM most-likely futures (highest-weight component, means): (N, 1, T, 2) world frame."""
+    out = []
+    for s in range(0, len(windows), batch_size):
+        b = windows.batch(slice(s, s + batch_size), device)
+        out.append((model.most_likely(b.x, b.obs_len) + b.last_pos[:, None]).cpu().numpy()[:, None])
+    return np.concatenate(out)
 
 
 def protocol_record(cfg: Config, meta: dict, checkpoint: str, windows: TrajWindows) -> dict:

@@ -51,17 +51,21 @@ def kde_log_likelihood(samples: np.ndarray | torch.Tensor, points: np.ndarray | 
     return out.numpy()
 
 
+def kde_nll_per_agent(pred: np.ndarray, gt: np.ndarray, clip: float = NLL_CLIP) -> np.ndarray:
+    """Clipped KDE NLL per agent and step: pred (N, K, T, d), gt (N, T, d) -> (N, T)."""
+    if pred.ndim != 4 or gt.shape != (pred.shape[0], *pred.shape[2:]):
+        raise ValueError(f"pred {pred.shape}, gt {gt.shape}: expected (N, K, T, d) and (N, T, d)")
+    n, k, t, d = pred.shape
+    groups = np.ascontiguousarray(pred.transpose(0, 2, 1, 3)).reshape(n * t, k, d)
+    ll = kde_log_likelihood(groups, gt.reshape(n * t, d)).reshape(n, t)
+    return -np.maximum(ll, clip)
+
+
 def kde_nll(pred: np.ndarray, gt: np.ndarray, clip: float = NLL_CLIP) -> dict:
     """KDE negative log-likelihood of the ground truth: pred (N, K, T, d), gt (N, T, d).
 
     Per agent and step: log-density of gt under the KDE of the K samples, clipped below at ``clip``.
     Returns ``anll`` (mean over steps and agents), ``fnll`` (last step) and ``nll_per_step`` (T,).
     """
-    if pred.ndim != 4 or gt.shape != (pred.shape[0], *pred.shape[2:]):
-        raise ValueError(f"pred {pred.shape}, gt {gt.shape}: expected (N, K, T, d) and (N, T, d)")
-    n, k, t, d = pred.shape
-    groups = np.ascontiguousarray(pred.transpose(0, 2, 1, 3)).reshape(n * t, k, d)
-    ll = kde_log_likelihood(groups, gt.reshape(n * t, d)).reshape(n, t)
-    nll = -np.maximum(ll, clip)
-    per_step = nll.mean(0)
+    per_step = kde_nll_per_agent(pred, gt, clip).mean(0)
     return {"anll": float(per_step.mean()), "fnll": float(per_step[-1]), "nll_per_step": per_step.tolist()}

@@ -56,7 +56,7 @@ def _git_commit() -> str | None:
 def _config_changes(saved: dict, now: dict, prefix: str = "") -> dict[str, tuple]:
     """Dotted keys whose values differ between two config dicts: {key: (saved, now)}."""
     out: dict[str, tuple] = {}
-    for k in saved.keys() | now.keys():
+    for k in saved.keys():  # keys added to the code after the run was saved keep their defaults
         a, b = saved.get(k), now.get(k)
         if isinstance(a, dict) and isinstance(b, dict):
             out.update(_config_changes(a, b, f"{prefix}{k}."))
@@ -107,7 +107,7 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
     val = val if val is not None else load_split(cfg.data, "val", cfg.run.seed)
     if len(train) == 0 or len(val) == 0:
         raise ValueError(f"empty split: {len(train)} training and {len(val)} validation windows")
-    model = build_model(cfg.model, cfg.data.t_fut).to(device)
+    model = build_model(cfg.model, cfg.data.t_fut, dt=train.dt).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr)
     start_epoch, step, best_val, best_epoch = 0, 0, math.inf, -1
     if resume and (ckpt_dir / "last.json").exists():
@@ -175,7 +175,8 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
                   "lr": optimizer.param_groups[0]["lr"], "train_seconds": round(train_s, 2),
                   "ms_per_step": round(1000 * train_s / done, 1)}
         score = val_metrics[cfg.run.select_metric]
-        meta = {"epoch": epoch, "step": step, "val": val_metrics, "git_commit": commit, "seed": cfg.run.seed}
+        meta = {"epoch": epoch, "step": step, "val": val_metrics, "git_commit": commit, "seed": cfg.run.seed,
+                "dt": train.dt}
         if score < best_val:
             best_val, best_epoch = score, epoch
             save_checkpoint(ckpt_dir, "best", model, cfg, {**meta, "selected_on": f"val_{cfg.run.select_metric}"})

@@ -61,14 +61,17 @@ class BiTraP(nn.Module):
         hk = h[:, None].expand(-1, z.shape[1], -1)
         return self.goal_head(torch.cat([hk, z], dim=-1))  # (B, K, 2)
 
-    def forward(self, x: Tensor, obs_len: Tensor, noise: Tensor | None = None, samples: int = 20) -> Prediction:
+    def forward(self, x: Tensor, obs_len: Tensor, noise: Tensor | None = None, samples: int = 20,
+                generator: torch.Generator | None = None) -> Prediction:
         """Predict from the prior. x: (B, T_obs, 6), obs_len: (B,), noise: (B, K, Z) standard normal
-        (drawn here when None; K = ``samples``). The deterministic variant returns K = 1."""
+        (drawn here from ``generator``, a CPU generator, when None; K = ``samples``). The
+        deterministic variant returns K = 1."""
         h = self.encoder(x, obs_len)
         z = None
         if self.stochastic:
             if noise is None:
-                noise = torch.randn(x.shape[0], samples, self.cfg.latent, device=x.device, dtype=h.dtype)
+                noise = torch.randn(x.shape[0], samples, self.cfg.latent, generator=generator)
+            noise = noise.to(device=h.device, dtype=h.dtype)
             mu, logvar = self.latent.prior_params(h)
             z = self.latent.sample(mu, logvar, noise)
         goal = self._goals(h, z)

@@ -100,45 +100,69 @@ class BidirectionalDecoder(nn.Module):
     instead conditioned on the goal and runs per sample.
 
     h: (B, H), goal: (B, K, 2) residual -> (B, K, T, 2) residual way-points.
+
+    ``cond_dim`` (default H) is the width of the state the rollouts start from and ``out_params``
+    (default 2) the width of each step's output; the GMM variant widens both (it conditions on
+    the mixture component and emits a velocity Gaussian per step) and reuses the two rollouts.
     """
 
-    def __init__(self, hidden: int, input_size: int, output_dim: int, horizon: int, backward: bool = True):
+    def __init__(self, hidden: int, input_size: int, output_dim: int, horizon: int, backward: bool = True,
+                 cond_dim: int | None = None, out_params: int | None = None):
         super().__init__()
         self.horizon, self.backward = horizon, backward
-        self.fwd_init = nn.Linear(hidden, hidden)
+        cond_dim = cond_dim or hidden
+        out_params = out_params or output_dim
+        self.fwd_init = nn.Linear(cond_dim, hidden)
         self.fwd_input = nn.Linear(hidden, input_size)
         self.fwd_cell = nn.GRUCell(input_size, hidden)
         if backward:
-            self.bwd_init = nn.Linear(hidden, hidden)
+            self.bwd_init = nn.Linear(cond_dim, hidden)
             self.bwd_input = nn.Linear(output_dim, input_size)
             self.bwd_cell = nn.GRUCell(input_size, hidden)
-            self.out_bwd = nn.Linear(hidden, output_dim)
-            self.out_fwd = nn.Linear(hidden, output_dim, bias=False)
+            self.out_bwd = nn.Linear(hidden, out_params)
+            self.out_fwd = nn.Linear(hidden, out_params, bias=False)
         else:
             self.goal_input = nn.Linear(output_dim, input_size)
-            self.out_fwd = nn.Linear(hidden, output_dim)
+            self.out_fwd = nn.Linear(hidden, out_params)
+
+    def roll_forward(self, cond: Tensor) -> Tensor:
+        """Forward rollout from ``cond`` (R, C): hidden states (R, T, H) for steps 1..T."""
+        fh = F.relu(self.fwd_init(cond))
+        states = []
+        for _ in range(self.horizon):
+            fh = self.fwd_cell(F.relu(self.fwd_input(fh)), fh)
+            states.append(fh)
+        return torch.stack(states, 1)
+
+    def roll_backward(self, cond: Tensor, first: Tensor, emit) -> list[Tensor]:
+        """Backward rollout from ``cond`` (R, C) with first input ``first`` (R, 2), steps T..1.
+
+        ``emit(t, state) -> (output, feedback)`` turns the state at step t into that step's output
+        and the 2-d value fed to the next (earlier) step. Returns the outputs in time order 1..T.
+        """
+        bh = F.relu(self.bwd_init(cond))
+        inp = F.relu(self.bwd_input(first))
+        outs = []
+        for t in range(self.horizon - 1, -1, -1):
+            bh = self.bwd_cell(inp, bh)
+            out, feedback = emit(t, bh)
+            outs.append(out)
+            inp = F.relu(self.bwd_input(feedback))
+        return outs[::-1]
 
     def forward(self, h: Tensor, goal: Tensor) -> Tensor:
         b, k, d = goal.shape
         if not self.backward:
             return self._forward_only(h, goal)
-        # Forward rollout, once per agent: (B, T, H).
-        fh = F.relu(self.fwd_init(h))
-        fwd = []
-        for _ in range(self.horizon):
-            fh = self.fwd_cell(F.relu(self.fwd_input(fh)), fh)
-            fwd.append(fh)
-        # Way-point = W_b [backward h] + W_f [forward h]; the forward part is per agent.
-        fwd_out = self.out_fwd(torch.stack(fwd, 1))  # (B, T, 2)
-        bh = F.relu(self.bwd_init(h))[:, None].expand(b, k, -1).reshape(b * k, -1)
-        inp = F.relu(self.bwd_input(goal.reshape(b * k, d)))
-        outs = []
-        for t in range(self.horizon - 1, -1, -1):
-            bh = self.bwd_cell(inp, bh)
+        # Way-point = W_b [backward h] + W_f [forward h]; the forward part is per agent: (B, T, 2).
+        fwd_out = self.out_fwd(self.roll_forward(h))
+        cond = h[:, None].expand(b, k, -1).reshape(b * k, -1)
+
+        def emit(t: int, bh: Tensor) -> tuple[Tensor, Tensor]:
             out = self.out_bwd(bh).view(b, k, d) + fwd_out[:, None, t]
-            outs.append(out)
-            inp = F.relu(self.bwd_input(out.reshape(b * k, d)))
-        return torch.stack(outs[::-1], dim=2)  # (B, K, T, 2)
+            return out, out.reshape(b * k, d)
+
+        return torch.stack(self.roll_backward(cond, goal.reshape(b * k, d), emit), dim=2)  # (B, K, T, 2)
 
     def _forward_only(self, h: Tensor, goal: Tensor) -> Tensor:
         b, k, d = goal.shape

@@ -24,9 +24,10 @@ optim:
   lr: 1.0e-3
   lr_decay: 0.999         # per iteration
   batch_size: 128
-  # The official 50 epochs are not needed: with lr decaying 0.999 per step the rate is below
-  # 1e-5 after ~4600 steps (~16 epochs here), and validation ADE stops moving (see docs/results.md).
-  epochs: 20
+  # The official 50 epochs are not needed: with lr decaying 0.999 per step the rate is 3e-5
+  # after ~3500 steps (12 epochs of ~290 steps) and validation ADE has stopped moving by then
+  # (metrics.jsonl of the reproduce runs; docs/results.md).
+  epochs: 12
   grad_clip: 1.0
   kl_max: 100.0
   kl_center: 400

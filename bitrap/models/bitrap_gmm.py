@@ -1,0 +1,198 @@
+"""BiTraP-GMM: categorical latent, goal and per-step velocity Gaussians, bi-directional NLL.
+
+Yao et al., RA-L 2021, Sec. III-C; protocol facts in ../shared/PROTOCOLS.md "BiTraP-GMM".
+
+    x (B, T_obs, 6) --Encoder--> h (B, H)
+    z in {1..C}: prior p(z|h), recognition q(z|h, y); logits clipped by a ramped bound
+    goal | z ~ N(mu_c, Sigma_c)                           (B, C, 2) per component
+    velocity_t | z ~ N(m_ct, S_ct) from the bi-directional decoder, t = 1..T
+    position_t = sum_{s<=t} dt v_s:  mean sum dt m_cs, covariance sum dt^2 S_cs    (single integrator)
+
+Training enumerates every component (all modes get gradients) with mixture weights q(z|h, y);
+test draws C-valued z from the prior independently per agent, then a goal sample and a velocity
+sample per step, and integrates. The decoder's backward input is the reparameterised goal sample,
+then each step's sampled velocity. Loss: goal NLL + forward NLL + backward NLL (velocities
+integrated in reverse from the true goal) + KL weight * max(KL(q||p), floor) - mi_weight * MI.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from bitrap.config import ModelConfig, OptimConfig
+from bitrap.data.batch import TrajBatch
+from bitrap.data.features import POSITION_SCALE
+from bitrap.models import gaussian as G
+from bitrap.models.bitrap import Prediction, kl_weight
+from bitrap.models.parts import BidirectionalDecoder, Encoder, FutureEncoder, mlp
+
+GOAL_LOG_PROB_MAX = 6.0  # the goal log-likelihood is clamped at most this (official code)
+
+
+@dataclass
+class Mixture:
+    """Per-component distributions for B agents and C components (positions relative, world unit)."""
+
+    log_pi: Tensor  # (B, C) log mixture weights
+    goal_mu: Tensor  # (B, C, 2)
+    goal_cov: Tensor  # (B, C, 2, 2)
+    vel_mu: Tensor  # (B, C, T, 2) velocity means (decoder fed with means)
+    vel_cov: Tensor  # (B, C, T, 2, 2)
+    pos_mu: Tensor  # (B, C, T, 2) integrated position means
+    pos_cov: Tensor  # (B, C, T, 2, 2)
+
+
+def zclip(step: int | None, optim: OptimConfig) -> float:
+    """Bound on |logit| of the categorical latent, ramped from zclip_start to zclip_max."""
+    if step is None:
+        return optim.zclip_max
+    ramp = 1.0 / (1.0 + math.exp(-(step - optim.zclip_center) / optim.zclip_width))
+    return optim.zclip_start + (optim.zclip_max - optim.zclip_start) * ramp
+
+
+class BiTraPGMM(nn.Module):
+    """BiTraP with a categorical latent and Gaussian-mixture outputs."""
+
+    stochastic = True
+
+    def __init__(self, cfg: ModelConfig, horizon: int = 12):
+        super().__init__()
+        self.cfg, self.horizon = cfg, horizon
+        h, c = cfg.hidden, cfg.components
+        self.encoder = Encoder(cfg.input_dim, h)
+        self.future_encoder = FutureEncoder(cfg.output_dim, h, cfg.future_hidden, cfg.dropout)
+        self.prior = mlp([h, *cfg.mlp, c])
+        self.posterior = mlp([h + 2 * cfg.future_hidden, *cfg.mlp, c])
+        self.goal_head = mlp([h + c, *cfg.mlp, 5])  # mean, log-sigma, correlation
+        self.decoder = BidirectionalDecoder(h, cfg.decoder_input, cfg.output_dim, horizon,
+                                            cond_dim=h + c, out_params=5)
+        self.optim_defaults = OptimConfig()
+        self.dt = 0.4  # seconds per step of the integrator; build_model sets it from the data
+
+    @property
+    def latent_dim(self) -> int:
+        return 0  # noise is drawn inside (component, goal and velocity draws); see forward
+
+    # -- shared pieces -------------------------------------------------------------------------
+    def _cond(self, h: Tensor) -> Tensor:
+        """[h, one-hot z] for every component: (B, C, H + C)."""
+        b, c = h.shape[0], self.cfg.components
+        eye = torch.eye(c, device=h.device, dtype=h.dtype)[None].expand(b, c, c)
+        return torch.cat([h[:, None].expand(b, c, -1), eye], dim=-1)
+
+    def _decode(self, cond: Tensor, fwd_rows: Tensor, first: Tensor, dt: float,
+                eps: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+        """Backward rollout with sampled (or mean, if eps is None) velocity feedback.
+
+        cond (R, H+C) per sample, fwd_rows (R, T, 5) forward-decoder part of the step output,
+        first (R, 2) the goal sample (residual), eps (R, T, 2) or None.
+        Returns velocity means (R, T, 2), covariances (R, T, 2, 2) and the fed-back velocities (R, T, 2).
+        """
+        fed: list[Tensor] = []
+
+        def emit(t: int, bh: Tensor) -> tuple[Tensor, Tensor]:
+            params = self.decoder.out_bwd(bh) + fwd_rows[:, t]
+            mu, cov = G.split_params(params.float())
+            v = mu if eps is None else G.sample(mu, cov, eps[:, t])
+            fed.append(v)
+            return params, v
+
+        params = torch.stack(self.decoder.roll_backward(cond, first, emit), dim=1).float()  # (R, T, 5)
+        mu, cov = G.split_params(params)
+        return mu, cov, torch.stack(fed[::-1], dim=1)
+
+    def _mixture(self, h: Tensor, log_pi: Tensor, dt: float, sample_feedback: bool) -> Mixture:
+        """Enumerate all C components: goal and velocity Gaussians, integrated positions."""
+        b, c = h.shape[0], self.cfg.components
+        cond = self._cond(h)  # (B, C, H + C)
+        goal_mu, goal_cov = G.split_params(self.goal_head(cond).float())
+        if sample_feedback:
+            first = G.sample(goal_mu, goal_cov, torch.randn_like(goal_mu))
+            eps = torch.randn(b * c, self.horizon, 2, device=h.device)
+        else:
+            first, eps = goal_mu, None
+        flat = cond.reshape(b * c, -1)
+        fwd_rows = self.decoder.out_fwd(self.decoder.roll_forward(flat))  # (B*C, T, 5)
+        vel_mu, vel_cov, _ = self._decode(flat, fwd_rows, first.reshape(b * c, 2).to(h.dtype), dt, eps)
+        vel_mu = vel_mu.view(b, c, self.horizon, 2)
+        vel_cov = vel_cov.view(b, c, self.horizon, 2, 2)
+        return Mixture(log_pi, goal_mu, goal_cov, vel_mu, vel_cov,
+                       pos_mu=dt * vel_mu.cumsum(2), pos_cov=dt**2 * vel_cov.cumsum(2))
+
+    def _log_pi(self, logits: Tensor, clip: float) -> Tensor:
+        return F.log_softmax(logits.float().clamp(-clip, clip), dim=-1)
+
+    # -- inference -----------------------------------------------------------------------------
+    def forward(self, x: Tensor, obs_len: Tensor, noise: Tensor | None = None, samples: int = 20,
+                generator: torch.Generator | None = None) -> Prediction:
+        """Sample ``samples`` futures per agent: z from the prior (independently per agent), then a
+        goal and per-step velocities, integrated. Uses ``generator`` (CPU) for every draw."""
+        h = self.encoder(x, obs_len)
+        b, c, k, dev = h.shape[0], self.cfg.components, samples, h.device
+        log_pi = self._log_pi(self.prior(h), zclip(None, self.optim_defaults))  # (B, C)
+        comp = torch.multinomial(log_pi.exp().cpu(), k, replacement=True, generator=generator).to(dev)  # (B, K)
+        cond_c = self._cond(h)  # (B, C, H + C)
+        goal_mu, goal_cov = G.split_params(self.goal_head(cond_c).float())
+        fwd_c = self.decoder.out_fwd(self.decoder.roll_forward(cond_c.reshape(b * c, -1))).view(b, c, self.horizon, 5)
+        rows = torch.arange(b, device=dev)[:, None]
+        eps_goal = torch.randn(b, k, 2, generator=generator).to(dev)
+        eps_vel = torch.randn(b * k, self.horizon, 2, generator=generator).to(dev)
+        goal = G.sample(goal_mu[rows, comp], goal_cov[rows, comp], eps_goal)  # (B, K, 2)
+        cond = cond_c[rows, comp].reshape(b * k, -1)
+        _, _, vel = self._decode(cond, fwd_c[rows, comp].reshape(b * k, self.horizon, 5),
+                                 goal.reshape(b * k, 2).to(h.dtype), 0.0, eps_vel)
+        traj = self.dt * vel.view(b, k, self.horizon, 2).cumsum(2)
+        return Prediction(goal=goal, traj=traj)
+
+    def mixture(self, x: Tensor, obs_len: Tensor) -> Mixture:
+        """The prior mixture with mean feedback: weights, goal and position Gaussians per component."""
+        h = self.encoder(x, obs_len)
+        log_pi = self._log_pi(self.prior(h), zclip(None, self.optim_defaults))
+        return self._mixture(h, log_pi, self.dt, sample_feedback=False)
+
+    def most_likely(self, x: Tensor, obs_len: Tensor) -> Tensor:
+        """Mean path of the highest-weight component: (B, T, 2) residual."""
+        m = self.mixture(x, obs_len)
+        best = m.log_pi.argmax(-1)
+        return m.pos_mu[torch.arange(len(best)), best]
+
+    # -- training ------------------------------------------------------------------------------
+    def loss(self, batch: TrajBatch, step: int, optim: OptimConfig) -> dict[str, Tensor]:
+        """Goal NLL + forward NLL + backward NLL + KL term - MI (PROTOCOLS "BiTraP-GMM")."""
+        h = self.encoder(batch.x, batch.obs_len)
+        y = batch.y.float()  # (B, T, 2)
+        clip = zclip(step, optim)
+        code = self.future_encoder(batch.y / POSITION_SCALE, h)
+        log_q = self._log_pi(self.posterior(torch.cat([h, code], -1)), clip)
+        log_p = self._log_pi(self.prior(h), clip)
+        m = self._mixture(h, log_q, batch.dt, sample_feedback=True)
+        goal_lp = G.mixture_log_prob(y[:, -1], log_q, m.goal_mu, m.goal_cov).clamp(max=GOAL_LOG_PROB_MAX)
+        fwd_nll = -G.mixture_log_prob(y, log_q, m.pos_mu, m.pos_cov).sum(-1)  # (B,)
+        out = {"goal_nll": -goal_lp.mean(), "fwd_nll": fwd_nll.mean()}
+        total = out["goal_nll"] + out["fwd_nll"]
+        if self.cfg.bi_loss:
+            # Reverse integration from the true goal: position_t = y_T - sum_{s>t} dt v_s, scored
+            # against [current position (0), y_1 .. y_{T-1}].
+            rev_mu = m.vel_mu.flip(2).cumsum(2).flip(2)  # sum_{s>=t} v_s
+            rev_cov = m.vel_cov.flip(2).cumsum(2).flip(2)
+            pos_b = y[:, None, -1:] - batch.dt * rev_mu  # (B, C, T, 2): index t -> position t-1
+            cov_b = batch.dt**2 * rev_cov
+            target = torch.cat([torch.zeros_like(y[:, :1]), y[:, :-1]], dim=1)
+            bwd_nll = -G.mixture_log_prob(target, log_q, pos_b, cov_b).sum(-1)
+            out["bwd_nll"] = bwd_nll.mean()
+            total = total + out["bwd_nll"]
+        q = log_q.exp()
+        kl = (q * (log_q - log_p)).sum(-1).mean().clamp(min=optim.kl_floor)
+        # Batch mutual information I(z; x) = H(mean_b q) - mean_b H(q): subtracting it favours
+        # agents of the batch spreading over the components (official code, weight 1).
+        q_bar = q.mean(0)
+        mi = -(q_bar * torch.log(q_bar.clamp(min=1e-12))).sum() + (q * log_q).sum(-1).mean()
+        kl_w = kl_weight(step, optim)
+        out.update(kl=kl, mi=mi, kl_weight=torch.tensor(kl_w))
+        out["loss"] = total + kl_w * kl - self.cfg.mi_weight * mi
+        return out

@@ -1,0 +1,97 @@
+"""BiTraP-GMM specifics: per-agent component draws, integration, bi-loss, guards."""
+
+import math
+
+import torch
+
+from bitrap.config import Config
+from bitrap.data.batch import TrajBatch
+from bitrap.models import build_model
+from bitrap.models.bitrap_gmm import zclip
+
+
+def small_gmm(**kw):
+    cfg = Config()
+    m = cfg.model
+    m.variant, m.hidden, m.mlp, m.future_hidden, m.decoder_input, m.components = "bitrap_gmm", 32, (32, 16), 8, 16, 4
+    m.dropout = 0.0
+    for k, v in kw.items():
+        setattr(m, k, v)
+    return cfg, build_model(m, dt=0.4)
+
+
+def batch(b=6, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return TrajBatch(torch.randn(b, 8, 6, generator=g), torch.randn(b, 12, 2, generator=g).cumsum(1),
+                     torch.full((b,), 8), torch.zeros(b, 2), 0.4)
+
+
+class FixedLogits(torch.nn.Module):
+    def __init__(self, logits):
+        super().__init__()
+        self.logits = logits
+
+    def forward(self, h):
+        return self.logits
+
+
+def test_components_are_drawn_per_agent():
+    """Agent 0's prior puts all mass on component 0, agent 1's on component 3: draws never mix."""
+    cfg, model = small_gmm()
+    model.eval()
+    bt = batch(2)
+    logits = torch.full((2, 4), -50.0)
+    logits[0, 0] = logits[1, 3] = 50.0
+    model.prior = FixedLogits(logits)
+    with torch.no_grad():
+        model.goal_head[-1].weight.data[2:4] = 0  # tiny goal spread: sampled goals sit on their means
+        model.goal_head[-1].bias.data[2:4] = -7.0
+        goals_mu = model.goal_head(model._cond(model.encoder(bt.x, bt.obs_len)))[..., :2]
+        pred = model(bt.x, bt.obs_len, samples=50, generator=torch.Generator().manual_seed(1))
+    assert torch.allclose(pred.goal[0], goals_mu[0, 0].expand(50, 2), atol=0.02)
+    assert torch.allclose(pred.goal[1], goals_mu[1, 3].expand(50, 2), atol=0.02)
+
+
+def test_mixture_integrates_velocities():
+    cfg, model = small_gmm()
+    bt = batch()
+    with torch.no_grad():
+        m = model.mixture(bt.x, bt.obs_len)
+    torch.testing.assert_close(m.pos_mu, 0.4 * m.vel_mu.cumsum(2))
+    torch.testing.assert_close(m.pos_cov, 0.16 * m.vel_cov.cumsum(2))
+    assert torch.allclose(m.log_pi.exp().sum(-1), torch.ones(6))
+    assert m.pos_cov.shape == (6, 4, 12, 2, 2)
+
+
+def test_bi_loss_switch_and_finite_gradients():
+    cfg, with_bi = small_gmm()
+    _, without = small_gmm(bi_loss=False)
+    torch.manual_seed(0)
+    a = with_bi.loss(batch(), 0, cfg.optim)
+    torch.manual_seed(0)
+    b = without.loss(batch(), 0, cfg.optim)
+    assert "bwd_nll" in a and "bwd_nll" not in b
+    a["loss"].backward()
+    assert all(torch.isfinite(p.grad).all() for p in with_bi.parameters() if p.grad is not None)
+
+
+def test_most_likely_path_and_zclip_ramp():
+    cfg, model = small_gmm()
+    bt = batch()
+    with torch.no_grad():
+        path = model.most_likely(bt.x, bt.obs_len)
+    assert path.shape == (6, 12, 2)
+    assert 0.05 <= zclip(0, cfg.optim) < 0.1 and zclip(10_000, cfg.optim) > 4.99
+
+
+def test_short_training_stays_finite_over_seeds(tmp_path):
+    from bitrap.config import load_config
+    from bitrap.train import fit
+
+    for seed in range(3):
+        cfg = load_config(None, ["data.source=simulator", "data.sim_agents=40", "model.variant=bitrap_gmm",
+                                 "model.hidden=32", "model.mlp=[32,16]", "model.future_hidden=8",
+                                 "model.decoder_input=16", "model.components=5", "optim.batch_size=32",
+                                 "optim.epochs=2", "run.eval_samples=5", f"run.seed={seed}"])
+        res = fit(cfg, tmp_path / f"s{seed}", progress=False)  # raises on a non-finite loss
+        assert math.isfinite(res.best_val["ade"])
