@@ -54,7 +54,10 @@ def _parser() -> argparse.ArgumentParser:
 
     r = add("reproduce", "train and evaluate a paper setting on every scene, write docs/results.md")
     r.add_argument("benchmark", choices=["eth_ucy"])
-    r.add_argument("--model", default="bitrap_np", choices=["bitrap_np", "bitrap_gmm", "trap_np", "bitrap_d"])
+    r.add_argument("--model", default="bitrap_np",
+                   help="setting = configs/eth_ucy/<model>.yaml: bitrap_np, bitrap_gmm, bitrap_gmm_nobiloss, "
+                        "trap_np, bitrap_d")
+    r.add_argument("--nll", action="store_true", help="also KDE-NLL from 2000 samples per agent")
     r.add_argument("--protocol", default="honest", choices=["honest", "legacy"])
     r.add_argument("--seeds", default="0", help="comma-separated seeds")
     r.add_argument("--scenes", default="eth,hotel,univ,zara1,zara2")
@@ -141,7 +144,7 @@ def _reproduce(a) -> int:
     command = "bitrap " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("bitrap") else None
     reproduce_eth_ucy(a.model, a.protocol, tuple(int(s) for s in a.seeds.split(",")), a.out, a.config,
                       overrides, tuple(a.scenes.split(",")), a.results, a.device, command,
-                      progress=not a.no_progress)
+                      progress=not a.no_progress, nll=a.nll)
     print(f"table written to {a.results}")
     return 0
 

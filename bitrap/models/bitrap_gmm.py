@@ -10,8 +10,9 @@ Yao et al., RA-L 2021, Sec. III-C; protocol facts in ../shared/PROTOCOLS.md "BiT
 
 Training enumerates every component (all modes get gradients) with mixture weights q(z|h, y);
 test draws C-valued z from the prior independently per agent, then a goal sample and a velocity
-sample per step, and integrates. The decoder's backward input is the reparameterised goal sample,
-then each step's sampled velocity. Loss: goal NLL + forward NLL + backward NLL (velocities
+sample per step, and integrates. The forward rollout starts from h alone (once per agent); the backward rollout
+starts from [h, one-hot z], its inputs the reparameterised goal sample, then each step's sampled
+velocity. Loss: goal NLL + forward NLL + backward NLL (velocities
 integrated in reverse from the true goal) + KL weight * max(KL(q||p), floor) - mi_weight * MI.
 """
 
@@ -117,7 +118,8 @@ class BiTraPGMM(nn.Module):
         else:
             first, eps = goal_mu, None
         flat = cond.reshape(b * c, -1)
-        fwd_rows = self.decoder.out_fwd(self.decoder.roll_forward(flat))  # (B*C, T, 5)
+        fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, 5): once per agent
+        fwd_rows = fwd[:, None].expand(b, c, -1, -1).reshape(b * c, self.horizon, -1)
         vel_mu, vel_cov, _ = self._decode(flat, fwd_rows, first.reshape(b * c, 2).to(h.dtype), dt, eps)
         vel_mu = vel_mu.view(b, c, self.horizon, 2)
         vel_cov = vel_cov.view(b, c, self.horizon, 2, 2)
@@ -138,13 +140,13 @@ class BiTraPGMM(nn.Module):
         comp = torch.multinomial(log_pi.exp().cpu(), k, replacement=True, generator=generator).to(dev)  # (B, K)
         cond_c = self._cond(h)  # (B, C, H + C)
         goal_mu, goal_cov = G.split_params(self.goal_head(cond_c).float())
-        fwd_c = self.decoder.out_fwd(self.decoder.roll_forward(cond_c.reshape(b * c, -1))).view(b, c, self.horizon, 5)
+        fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, 5): once per agent
         rows = torch.arange(b, device=dev)[:, None]
         eps_goal = torch.randn(b, k, 2, generator=generator).to(dev)
         eps_vel = torch.randn(b * k, self.horizon, 2, generator=generator).to(dev)
         goal = G.sample(goal_mu[rows, comp], goal_cov[rows, comp], eps_goal)  # (B, K, 2)
         cond = cond_c[rows, comp].reshape(b * k, -1)
-        _, _, vel = self._decode(cond, fwd_c[rows, comp].reshape(b * k, self.horizon, 5),
+        _, _, vel = self._decode(cond, fwd[:, None].expand(b, k, -1, -1).reshape(b * k, self.horizon, 5),
                                  goal.reshape(b * k, 2).to(h.dtype), 0.0, eps_vel)
         traj = self.dt * vel.view(b, k, self.horizon, 2).cumsum(2)
         return Prediction(goal=goal, traj=traj)

@@ -101,9 +101,10 @@ class BidirectionalDecoder(nn.Module):
 
     h: (B, H), goal: (B, K, 2) residual -> (B, K, T, 2) residual way-points.
 
-    ``cond_dim`` (default H) is the width of the state the rollouts start from and ``out_params``
-    (default 2) the width of each step's output; the GMM variant widens both (it conditions on
-    the mixture component and emits a velocity Gaussian per step) and reuses the two rollouts.
+    ``cond_dim`` (default H) is the width of the state the backward rollout starts from and
+    ``out_params`` (default 2) the width of each step's output; the GMM variant widens both (its
+    backward rollout also sees the mixture component, and each step emits a velocity Gaussian)
+    and reuses the two rollouts. The forward rollout always starts from the agent state h.
     """
 
     def __init__(self, hidden: int, input_size: int, output_dim: int, horizon: int, backward: bool = True,
@@ -112,7 +113,7 @@ class BidirectionalDecoder(nn.Module):
         self.horizon, self.backward = horizon, backward
         cond_dim = cond_dim or hidden
         out_params = out_params or output_dim
-        self.fwd_init = nn.Linear(cond_dim, hidden)
+        self.fwd_init = nn.Linear(hidden, hidden)
         self.fwd_input = nn.Linear(hidden, input_size)
         self.fwd_cell = nn.GRUCell(input_size, hidden)
         if backward:
@@ -125,9 +126,9 @@ class BidirectionalDecoder(nn.Module):
             self.goal_input = nn.Linear(output_dim, input_size)
             self.out_fwd = nn.Linear(hidden, out_params)
 
-    def roll_forward(self, cond: Tensor) -> Tensor:
-        """Forward rollout from ``cond`` (R, C): hidden states (R, T, H) for steps 1..T."""
-        fh = F.relu(self.fwd_init(cond))
+    def roll_forward(self, h: Tensor) -> Tensor:
+        """Forward rollout from the agent state h (R, H): hidden states (R, T, H) for steps 1..T."""
+        fh = F.relu(self.fwd_init(h))
         states = []
         for _ in range(self.horizon):
             fh = self.fwd_cell(F.relu(self.fwd_input(fh)), fh)
