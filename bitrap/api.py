@@ -6,13 +6,15 @@ import os
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from bitrap.checkpoint import load_model
 from bitrap.config import Config, load_config
 from bitrap.data import load_split
 from bitrap.evaluate import evaluate_run, sample_futures
 from bitrap.metrics import constant_velocity, displacement_errors
-from bitrap.plot import plot_samples
+from bitrap.models import BiTraPGMM
+from bitrap.plot import plot_density, plot_samples
 from bitrap.train import fit
 
 __all__ = ["Config", "evaluate_run", "fit", "load_config", "load_model", "plot_run", "sample_futures"]
@@ -36,7 +38,19 @@ def plot_run(run_dir: str | os.PathLike, split: str = "test", out: str | os.Path
     ade, fde = displacement_errors(pred, sub.fut)
     labels = [f"{f} agent {a} frame {fr}\nADE {e:.2f} m, FDE {g:.2f} m"
               for f, a, fr, e, g in zip(sub.file, sub.agent_id, sub.frame, ade, fde)]
-    path = Path(out) / f"{Path(run_dir).name}_{split}_samples.png"
-    plot_samples(sub.obs, sub.fut, pred, path, f"{cfg.model.variant}, {split} split, {samples} samples",
-                 labels, baseline=constant_velocity(sub.obs, sub.t_fut)[:, 0])
-    return [path]
+    goals = None
+    if isinstance(model, BiTraPGMM):  # goal mixture per agent, world frame
+        b = sub.batch(np.arange(len(sub)))
+        with torch.no_grad():
+            m = model.mixture(b.x, b.obs_len)
+        goals = (m.log_pi.exp().numpy(), (m.goal_mu + b.last_pos[:, None]).numpy(), m.goal_cov.numpy())
+    out = Path(out)
+    name = Path(run_dir).name
+    paths = [plot_samples(sub.obs, sub.fut, pred, out / f"{name}_{split}_samples.png",
+                          f"{cfg.model.variant}, {split} split, {samples} samples", labels,
+                          baseline=constant_velocity(sub.obs, sub.t_fut)[:, 0], goal_mixture=goals)]
+    if model.stochastic:
+        dense = sample_futures(model, sub, 2000, seed)
+        paths.append(plot_density(sub.obs, sub.fut, dense, out / f"{name}_{split}_kde.png",
+                                  f"{cfg.model.variant}: KDE of 2000 samples (all future steps)", labels))
+    return paths

@@ -89,16 +89,18 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
     results: dict = {"machine": {"cpu": _cpu_name(), "threads": threads, "torch": torch.__version__,
                                  "python": platform.python_version()}, "train_step_ms": {}, "inference_ms": {}}
     rows_train = []
-    for bom, label in (("goal", "decode only the goal-selected sample (ours, same gradients)"),
-                       ("separate", "decode all K samples (paper's separate minima; official cost)")):
+    settings = [("bitrap_np", "goal", "BiTraP-NP, decode only the goal-selected sample (ours; same gradients)"),
+                ("bitrap_np", "separate", "BiTraP-NP, decode all K samples (the official cost)"),
+                ("bitrap_gmm", "goal", f"BiTraP-GMM, all {base.model.components} components enumerated")]
+    for variant, bom, label in settings:
         for precision in ("fp32", "bf16"):
             cfg = Config()
-            cfg.model.best_of_many = bom
+            cfg.model.variant, cfg.model.best_of_many = variant, bom
             ms = train_step_ms(cfg, precision, max(5, repeats // 2))
-            results["train_step_ms"][f"{bom}_{precision}"] = ms
+            results["train_step_ms"][f"{variant}_{bom}_{precision}"] = ms
             rows_train.append(f"| {label} | {precision} | {ms:.0f} |")
     rows_inf = []
-    for variant in ("trap_np", "bitrap_np", "bitrap_d"):
+    for variant in ("trap_np", "bitrap_np", "bitrap_gmm", "bitrap_d"):
         cfg = Config()
         cfg.model.variant = variant
         for agents, samples in ((1, 20), (1, 2000), (256, 20)):
@@ -123,7 +125,7 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
         f"## Training step (batch {base.optim.batch_size}, K = {base.model.k_train}, hidden {base.model.hidden}, "
         "12 future steps, Adam, clipping)",
         "",
-        "| best-of-many decoding | precision | ms / step |",
+        "| model and training decode | precision | ms / step |",
         "|---|---|---|",
         *rows_train,
         "",

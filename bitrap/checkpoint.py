@@ -72,7 +72,11 @@ def load_model(source: str | os.PathLike, name: str = "best") -> tuple[BiTraP | 
     cfg = Config.from_dict(meta["config"], origin=str(weights.with_suffix(".json")))
     model = build_model(cfg.model, cfg.data.t_fut, dt=float(meta.get("dt", 0.4)))
     state = load_file(str(weights))
-    missing, unexpected = model.load_state_dict(state, strict=False)
+    try:
+        missing, unexpected = model.load_state_dict(state, strict=False)
+    except RuntimeError as e:  # shape mismatch: weights from another architecture or code version
+        raise ValueError(f"{weights}: weights do not fit model.variant={cfg.model.variant!r}: "
+                         f"{str(e).splitlines()[-1].strip()}") from None
     if missing or unexpected:
         raise ValueError(f"{weights}: weights do not fit model.variant={cfg.model.variant!r} "
                          f"(missing {missing[:3]}, unexpected {unexpected[:3]})")

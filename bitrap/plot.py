@@ -7,22 +7,54 @@ from pathlib import Path
 import numpy as np
 
 
-def plot_samples(obs: np.ndarray, gt: np.ndarray, pred: np.ndarray, path: str | Path, title: str = "",
-                 labels: list[str] | None = None, baseline: np.ndarray | None = None) -> Path:
-    """One panel per agent: obs (N, T_obs, 2), gt (N, T, 2), pred (N, K, T, 2), optional baseline (N, T, 2)."""
+def _grid(n: int):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n = len(obs)
     cols = min(n, 3)
     rows = int(np.ceil(n / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.2 * rows), squeeze=False)
+    return plt, fig, axes
+
+
+def _save(plt, fig, path: str | Path, title: str) -> Path:
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _ellipse(ax, mean: np.ndarray, cov: np.ndarray, alpha: float, color: str) -> None:
+    from matplotlib.patches import Ellipse
+
+    vals, vecs = np.linalg.eigh(cov)
+    angle = np.degrees(np.arctan2(vecs[1, -1], vecs[0, -1]))
+    w, h = 2 * 2.0 * np.sqrt(np.maximum(vals[::-1], 1e-12))  # 2-sigma ellipse
+    ax.add_patch(Ellipse(mean, w, h, angle=angle, facecolor=color, edgecolor=color, alpha=alpha, lw=1))
+
+
+def plot_samples(obs: np.ndarray, gt: np.ndarray, pred: np.ndarray, path: str | Path, title: str = "",
+                 labels: list[str] | None = None, baseline: np.ndarray | None = None,
+                 goal_mixture: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Path:
+    """One panel per agent: obs (N, T_obs, 2), gt (N, T, 2), pred (N, K, T, 2), optional baseline
+    (N, T, 2) and goal mixture (weights (N, C), means (N, C, 2), covariances (N, C, 2, 2)) drawn as
+    2-sigma ellipses whose opacity follows the weight."""
+    n = len(obs)
+    plt, fig, axes = _grid(n)
     for i, ax in enumerate(axes.flat):
         if i >= n:
             ax.axis("off")
             continue
+        if goal_mixture is not None:
+            w, mu, cov = (a[i] for a in goal_mixture)
+            for c in np.argsort(w):
+                _ellipse(ax, mu[c], cov[c], alpha=float(0.05 + 0.6 * w[c] / w.max()), color="tab:purple")
         for k in range(pred.shape[1]):
             p = np.concatenate([obs[i, -1:], pred[i, k]])
             ax.plot(p[:, 0], p[:, 1], color="tab:orange", alpha=0.35, lw=1,
@@ -42,11 +74,47 @@ def plot_samples(obs: np.ndarray, gt: np.ndarray, pred: np.ndarray, path: str | 
         ax.grid(alpha=0.3)
         if i == 0:
             ax.legend(fontsize=7, loc="best")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path, title)
+
+
+def plot_density(obs: np.ndarray, gt: np.ndarray, pred: np.ndarray, path: str | Path, title: str = "",
+                 labels: list[str] | None = None, grid: int = 120) -> Path:
+    """KDE heat-map of many samples (all future steps pooled) per agent, with past and truth."""
+    from scipy.stats import gaussian_kde
+
+    n = len(obs)
+    plt, fig, axes = _grid(n)
+    for i, ax in enumerate(axes.flat):
+        if i >= n:
+            ax.axis("off")
+            continue
+        pts = pred[i].reshape(-1, 2)
+        lo = np.minimum(pts.min(0), np.minimum(obs[i].min(0), gt[i].min(0))) - 0.5
+        hi = np.maximum(pts.max(0), np.maximum(obs[i].max(0), gt[i].max(0))) + 0.5
+        xs, ys = np.meshgrid(np.linspace(lo[0], hi[0], grid), np.linspace(lo[1], hi[1], grid))
+        sub = pts[np.random.default_rng(0).choice(len(pts), min(len(pts), 6000), replace=False)]
+        dens = gaussian_kde(sub.T)(np.stack([xs.ravel(), ys.ravel()])).reshape(grid, grid)
+        ax.pcolormesh(xs, ys, dens, cmap="magma", shading="auto")
+        ax.plot(obs[i, :, 0], obs[i, :, 1], "o-", color="tab:cyan", ms=3, lw=2, label="observed")
+        g = np.concatenate([obs[i, -1:], gt[i]])
+        ax.plot(g[:, 0], g[:, 1], "o-", color="lime", ms=3, lw=2, label="ground truth")
+        ax.set_aspect("equal", adjustable="datalim")
+        if labels:
+            ax.set_title(labels[i], fontsize=9)
+        if i == 0:
+            ax.legend(fontsize=7, loc="best")
+    return _save(plt, fig, path, title)
+
+
+def plot_nll_curves(curves: dict[str, list[float]], path: str | Path, title: str = "", dt: float = 0.4) -> Path:
+    """KDE-NLL per future step for several models: {label: per-step NLL (T,)} -> one line plot."""
+    plt, fig, axes = _grid(1)
+    ax = axes[0, 0]
+    for label, values in curves.items():
+        t = dt * np.arange(1, len(values) + 1)
+        ax.plot(t, values, "o-", ms=3, label=label)
+    ax.set_xlabel("prediction horizon (s)")
+    ax.set_ylabel("KDE NLL (nats)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(plt, fig, path, title)

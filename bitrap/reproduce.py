@@ -82,11 +82,30 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
                 print(f"{model} {protocol} seed {seed} {scene}: ADE {report['ade']:.3f} FDE {report['fde']:.3f} "
                       f"(constant velocity {report['constant_velocity']['ade']:.3f}/"
                       f"{report['constant_velocity']['fde']:.3f})", file=sys.stderr)
+    if nll and results is not None:
+        nll_figures(Path(out), protocol, Path(results).parent / "figures")
     if results is not None:
         command = command or "bitrap reproduce eth_ucy " + shlex.join(
             ["--model", model, "--protocol", protocol, "--seeds", ",".join(map(str, seeds))])
         write_table(Path(results), model, protocol, rows, command)
     return rows
+
+
+def nll_figures(out: Path, protocol: str, folder: Path) -> list[Path]:
+    """Per-step KDE-NLL curves, one PNG per scene, for every setting of ``protocol`` scored with --nll."""
+    from bitrap.plot import plot_nll_curves
+
+    paths = []
+    for scene in SCENES:
+        curves = {}
+        for report in sorted((out / "eth_ucy").glob(f"*-{protocol}/seed0/{scene}/test_report.json")):
+            r = json.loads(report.read_text())
+            if "nll_per_step" in r:
+                curves[report.parents[2].name.removesuffix(f"-{protocol}")] = r["nll_per_step"]
+        if curves:
+            paths.append(plot_nll_curves(curves, folder / f"nll_per_step_{protocol}_{scene}.png",
+                                         f"ETH-UCY {scene}, protocol {protocol}: KDE-NLL per step (seed 0)"))
+    return paths
 
 
 def training_seconds(run_dir: Path) -> float:

@@ -81,3 +81,14 @@ def test_cli_legacy_protocol_is_kept_by_eval(tmp_path, tiny_overrides):
     fit(load_config(None, [*tiny_overrides, "data.protocol=legacy", "optim.epochs=1"]), run, progress=False)
     rep = evaluate_run(run, "test", samples=3, progress=False)
     assert rep["protocol"]["feature_mode"] == "legacy" and "LEAKS" in rep["protocol"]["features"]
+
+
+@pytest.mark.parametrize("variant", ["bitrap_np", "bitrap_gmm"])
+def test_plot_run_writes_pngs(tmp_path, tiny_overrides, variant):
+    from bitrap.api import plot_run
+
+    run = tmp_path / variant
+    fit(load_config(None, [*tiny_overrides, f"model.variant={variant}", "model.components=3",
+                           "optim.epochs=1"]), run, progress=False)
+    paths = plot_run(run, "test", tmp_path / "plots", agents=2, samples=5)
+    assert len(paths) == 2 and all(p.suffix == ".png" and p.stat().st_size > 10_000 for p in paths)

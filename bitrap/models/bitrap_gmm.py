@@ -135,7 +135,7 @@ class BiTraPGMM(nn.Module):
         """Sample ``samples`` futures per agent: z from the prior (independently per agent), then a
         goal and per-step velocities, integrated. Uses ``generator`` (CPU) for every draw."""
         h = self.encoder(x, obs_len)
-        b, c, k, dev = h.shape[0], self.cfg.components, samples, h.device
+        b, k, dev = h.shape[0], samples, h.device
         log_pi = self._log_pi(self.prior(h), zclip(None, self.optim_defaults))  # (B, C)
         comp = torch.multinomial(log_pi.exp().cpu(), k, replacement=True, generator=generator).to(dev)  # (B, K)
         cond_c = self._cond(h)  # (B, C, H + C)
