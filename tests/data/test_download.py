@@ -259,3 +259,24 @@ def test_real_data_manifest_and_end_to_end(tmp_path: Path) -> None:
     for f in manifest["files"]:
         assert (dest / f["path"]).read_bytes() == (root / f["path"]).read_bytes(), f["path"]
     assert _all_files(dest) == sorted(f["path"] for f in manifest["files"])
+
+
+def test_cli_download_verifies_and_loads(tmp_path: Path, capsys) -> None:
+    """`bitrap data download eth-ucy --to DIR --url URL`, then the loader reads what it fetched."""
+    from bitrap.cli import main
+    from bitrap.data.eth_ucy import load_eth_ucy
+
+    root = _real_root()
+    manifest = load_manifest("eth-ucy")
+    served = tmp_path / "upstream"
+    for f in manifest["files"]:
+        target = served / f["url_path"]
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(root / f["path"], target)
+    with _Server(served) as server:
+        assert main(["data", "download", "eth-ucy", "--to", str(tmp_path / "d"), "--url", server.url]) == 0
+        assert "98 files verified" in capsys.readouterr().out
+        (served / "eth/test/biwi_eth.txt").write_bytes(b"corrupt\n")
+        assert main(["data", "download", "eth-ucy", "--to", str(tmp_path / "e"), "--url", server.url]) == 2
+        assert "biwi_eth.txt" in capsys.readouterr().err
+    assert len(load_eth_ucy(tmp_path / "d", "eth", "test")) == 364
