@@ -17,6 +17,7 @@ EXAMPLES = {
     "bench": "bitrap bench --out docs/benchmarks.md",
     "plot": "bitrap plot runs/np_hotel --split test --out plots/",
     "data": "bitrap data download eth-ucy --to data/",
+    "navsim": "bitrap navsim runs/np_hotel --scene hotel --paths 100 --samples 2000 --repeats 5 --out navsim/",
 }
 
 
@@ -87,6 +88,17 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--samples", type=int, default=20)
     pl.add_argument("--seed", type=int, default=0)
     pl.add_argument("--data-root")
+
+    nv = add("navsim", "robot-navigation simulation: safest-path collision rate, ROC and P-R")
+    nv.add_argument("run_dir")
+    nv.add_argument("--scene", help="ETH-UCY test scene (default: the run's)")
+    nv.add_argument("--paths", type=int, default=100)
+    nv.add_argument("--samples", type=int, default=2000)
+    nv.add_argument("--repeats", type=int, default=5)
+    nv.add_argument("--seed", type=int, default=0)
+    nv.add_argument("--kde", default="per-step", choices=["per-step", "pooled"])
+    nv.add_argument("--device", default="auto")
+    nv.add_argument("--out", required=True)
 
     dd = add("data", "data-set utilities")
     dsub = dd.add_subparsers(dest="data_verb", required=True)
@@ -171,6 +183,20 @@ def _plot(a) -> int:
     return 0
 
 
+def _navsim(a) -> int:
+    from bitrap.navsim import run_navsim
+
+    r = run_navsim(a.run_dir, a.out, a.scene, a.paths, a.samples, a.repeats, a.seed, a.kde, a.device)
+    if r["scenes"]:
+        print(f"{r['scenes']} scenes; SPCR {100 * r['spcr']['mean']:.1f} ± {100 * r['spcr']['std']:.1f} % "
+              f"(random {100 * r['spcr_random']['mean']:.1f} ± {100 * r['spcr_random']['std']:.1f} %), "
+              f"AUC {100 * r['auc']['mean']:.1f}, AP {100 * r['ap40']['mean']:.1f}; "
+              f"collided:free {r['collided_to_free']}")
+    else:
+        print("no scene with more than one pedestrian")
+    return 0
+
+
 def _data(a) -> int:
     from bitrap.data.download import download_dataset
 
@@ -185,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         h.setLevel(logging.WARNING)
     a = _parser().parse_args(argv)
     handler = {"train": _train, "eval": _eval, "reproduce": _reproduce, "demo": _demo, "bench": _bench,
-               "plot": _plot, "data": _data}[a.verb]
+               "plot": _plot, "data": _data, "navsim": _navsim}[a.verb]
     from bitrap.config import ConfigError
     from bitrap.data.download import DownloadError
     from bitrap.data.eth_ucy import DataFormatError

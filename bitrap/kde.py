@@ -22,32 +22,46 @@ RIDGE = 1e-10
 def kde_log_likelihood(samples: np.ndarray | torch.Tensor, points: np.ndarray | torch.Tensor,
                        chunk: int = 256) -> np.ndarray:
     """Log-density of each point under the KDE of its group's samples: (G, n, d), (G, d) -> (G,)."""
+    p = np.asarray(points)
+    if p.ndim != 2:
+        raise ValueError(f"points {p.shape}: expected (G, d)")
+    return kde_log_density(samples, p[:, None], chunk)[:, 0]
+
+
+def kernel_covariance(samples: torch.Tensor) -> torch.Tensor:
+    """Scott-bandwidth kernel covariance per group: (G, n, d) -> (G, d, d), as gaussian_kde."""
+    g, n, d = samples.shape
+    xc = samples - samples.mean(1, keepdim=True)
+    return xc.transpose(1, 2) @ xc / (n - 1) * n ** (-2.0 / (d + 4))
+
+
+def kde_log_density(samples: np.ndarray | torch.Tensor, points: np.ndarray | torch.Tensor,
+                    chunk: int = 256) -> np.ndarray:
+    """Log-density of m points per group under the KDE of the group's samples: (G, n, d), (G, m, d) -> (G, m)."""
     s = torch.as_tensor(np.asarray(samples), dtype=torch.float64)
     p = torch.as_tensor(np.asarray(points), dtype=torch.float64)
-    if s.ndim != 3 or p.shape != (s.shape[0], s.shape[2]):
-        raise ValueError(f"samples {tuple(s.shape)} and points {tuple(p.shape)}: expected (G, n, d) and (G, d)")
+    if s.ndim != 3 or p.ndim != 3 or p.shape[0] != s.shape[0] or p.shape[2] != s.shape[2]:
+        raise ValueError(f"samples {tuple(s.shape)} and points {tuple(p.shape)}: expected (G, n, d) and (G, m, d)")
     g, n, d = s.shape
     if n < 2:
         raise ValueError(f"a KDE needs at least 2 samples per group, got {n}")
-    factor = n ** (-1.0 / (d + 4))  # Scott's rule
-    out = torch.empty(g, dtype=torch.float64)
+    out = torch.empty(g, p.shape[1], dtype=torch.float64)
     for a in range(0, g, chunk):
         x = s[a:a + chunk]
-        mean = x.mean(1, keepdim=True)
-        xc = x - mean
-        cov = xc.transpose(1, 2) @ xc / (n - 1) * factor**2  # (c, d, d) kernel covariance
+        cov = kernel_covariance(x)
         chol, info = torch.linalg.cholesky_ex(cov)
         bad = info != 0
         if bool(bad.any()):  # singular cloud: add a ridge relative to its scale (scipy would raise)
             scale = torch.diagonal(cov[bad], dim1=1, dim2=2).mean(-1).clamp(min=1e-12)
             ridge = (RIDGE * scale)[:, None, None] * torch.eye(d, dtype=cov.dtype)
             chol[bad] = torch.linalg.cholesky(cov[bad] + ridge)
-        diff = p[a:a + chunk, None, :] - x  # (c, n, d)
-        z = torch.linalg.solve_triangular(chol, diff.transpose(1, 2), upper=False)  # (c, d, n)
-        maha = (z**2).sum(1)  # (c, n)
+        # Whiten samples and points by the kernel's Cholesky factor: the kernel becomes N(0, I).
+        xw = torch.linalg.solve_triangular(chol, x.transpose(1, 2), upper=False)  # (c, d, n)
+        pw = torch.linalg.solve_triangular(chol, p[a:a + chunk].transpose(1, 2), upper=False)  # (c, d, m)
+        maha = (pw.transpose(1, 2)[:, :, None, :] - xw.transpose(1, 2)[:, None, :, :]).pow(2).sum(-1)  # (c, m, n)
         log_det = 2 * torch.log(torch.diagonal(chol, dim1=1, dim2=2)).sum(-1)
         log_norm = -0.5 * (d * math.log(2 * math.pi) + log_det) - math.log(n)
-        out[a:a + chunk] = torch.logsumexp(-0.5 * maha, dim=1) + log_norm
+        out[a:a + chunk] = torch.logsumexp(-0.5 * maha, dim=2) + log_norm[:, None]
     return out.numpy()
 
 

@@ -118,3 +118,26 @@ def plot_nll_curves(curves: dict[str, list[float]], path: str | Path, title: str
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return _save(plt, fig, path, title)
+
+
+def plot_navsim_curves(result: dict, out: str | Path) -> list[Path]:
+    """ROC and precision-recall curves of the first repeat of a navsim result (navsim.json)."""
+    c = result["per_repeat"][0]["curves"]
+    paths = []
+    for name, (x, y, xl, yl, metric) in {
+        "roc": ("fpr", "tpr", "false positive rate", "true positive rate", "auc"),
+        "pr": ("recall", "precision", "recall", "precision", "ap40"),
+    }.items():
+        plt, fig, axes = _grid(1)
+        ax = axes[0, 0]
+        ax.plot(c[x], c[y], "-", lw=2)
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+        m = result[metric]
+        paths.append(_save(plt, fig, Path(out) / f"navsim_{name}.png",
+                           f"{result['model']} on {result['scene']} ({result['protocol']}): "
+                           f"{metric.upper()} {m['mean']:.3f} ± {m['std']:.3f}"))
+    return paths

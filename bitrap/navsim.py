@@ -1,0 +1,273 @@
+"""Robot-navigation simulation (BiTraP supplementary material): score candidate robot paths by
+the predicted futures of the pedestrians around, and check the scores against what they did.
+
+A *scene* is one ETH-UCY test window whose pedestrian (the "robot") shares its last observed
+frame with at least one other test window (its neighbours: full history and full future). The
+robot must go from its last observed position to its true position 12 steps later.
+
+* Candidate paths: ``paths`` random quadratic or cubic Bezier curves from start to goal, with 12
+  way-points at equal arc-length spacing; way-points 1..11 are jittered by up to +-50 % of the step
+  length per coordinate (the goal stays put).
+* Collision score of a path: the maximum, over its way-points and all neighbours, of the log-density
+  of the way-point under a Gaussian KDE of the neighbour's predicted samples -- either the KDE of
+  the time-aligned future step (``kde="per-step"``, default: the label is time-aligned too) or one
+  KDE over all steps pooled (``kde="pooled"``, 2000 of the pooled samples). Log-densities are
+  clipped below at ``SCORE_FLOOR`` (= -20, as the KDE-NLL metric); neighbour clouds whose upper
+  bound at a way-point is below the floor are skipped, which is exact under the clip.
+* Ground-truth label: collided if the path comes within ``COLLISION_RADIUS`` (0.2 m) of any
+  neighbour's true position at the same step.
+* Task 1: safest-path collision rate (SPCR) -- the lowest-score path of each scene (ties broken at
+  random) collides in what share of scenes; also for a uniformly random path.
+* Task 2: every path is a detection with its score; ROC AUC (exact, rank based) and AP over the
+  40 recall levels 1/40 .. 1 (interpolated precision), and the curves for thresholds 6 .. -10.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bitrap.data.batch import TrajWindows
+from bitrap.kde import kernel_covariance
+
+SCORE_FLOOR = -20.0
+COLLISION_RADIUS = 0.2  # metres
+THRESHOLDS = np.linspace(6.0, -10.0, 161)  # gamma sweep for the drawn curves
+
+
+# -- candidate paths ------------------------------------------------------------------------------
+def bezier_paths(start: np.ndarray, goal: np.ndarray, n_paths: int, rng: np.random.Generator,
+                 steps: int = 12, jitter: float = 0.5) -> np.ndarray:
+    """Random Bezier paths from ``start`` (2,) to ``goal`` (2,): (n_paths, steps, 2) way-points.
+
+    Half the curves are quadratic, half cubic; control points are drawn around the straight line
+    (along it uniformly in [0, 1] of its length, across it within +-0.6 of its length, at least
+    0.5 m). Way-points sit at equal arc length; all but the last are jittered by up to
+    +-``jitter`` of the step length in each coordinate.
+    """
+    d = goal - start
+    length = max(float(np.linalg.norm(d)), 1e-6)
+    along = d / length
+    across = np.array([-along[1], along[0]])
+    spread = max(0.6 * length, 0.5)
+    dense = np.linspace(0.0, 1.0, 200)
+    out = np.empty((n_paths, steps, 2))
+    for i in range(n_paths):
+        n_ctrl = 1 if i % 2 == 0 else 2
+        ctrl = [start + rng.uniform(0, 1) * d + rng.uniform(-spread, spread) * across for _ in range(n_ctrl)]
+        pts = np.array([start, *sorted(ctrl, key=lambda c: float((c - start) @ along)), goal])
+        curve = _bezier(pts, dense)
+        seg = np.linalg.norm(np.diff(curve, axis=0), axis=1)
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        targets = arc[-1] * np.arange(1, steps + 1) / steps
+        wp = np.stack([np.interp(targets, arc, curve[:, 0]), np.interp(targets, arc, curve[:, 1])], -1)
+        step_len = arc[-1] / steps
+        wp[:-1] += rng.uniform(-jitter, jitter, size=(steps - 1, 2)) * step_len
+        out[i] = wp
+    return out
+
+
+def _bezier(ctrl: np.ndarray, t: np.ndarray) -> np.ndarray:
+    n = len(ctrl) - 1
+    coef = np.stack([math.comb(n, k) * t**k * (1 - t) ** (n - k) for k in range(n + 1)], -1)  # (len(t), n+1)
+    return coef @ ctrl
+
+
+# -- labels and scores ----------------------------------------------------------------------------
+def collision_labels(paths: np.ndarray, neighbour_gt: np.ndarray, radius: float = COLLISION_RADIUS) -> np.ndarray:
+    """paths (P, T, 2), neighbour_gt (J, T, 2) -> (P,) bool: within ``radius`` at the same step."""
+    if len(neighbour_gt) == 0:
+        return np.zeros(len(paths), bool)
+    dist = np.linalg.norm(paths[:, None] - neighbour_gt[None], axis=-1)  # (P, J, T)
+    return dist.min(axis=(1, 2)) < radius
+
+
+def collision_scores(paths: np.ndarray, neighbour_samples: np.ndarray, kde: str = "per-step") -> np.ndarray:
+    """Max KDE log-density over way-points and neighbours, clipped at SCORE_FLOOR.
+
+    paths (P, T, 2); neighbour_samples (J, K, T, 2) predicted futures -> (P,) scores.
+    """
+    p, t, _ = paths.shape
+    if len(neighbour_samples) == 0:
+        return np.full(p, SCORE_FLOOR)
+    s = torch.as_tensor(neighbour_samples, dtype=torch.float64)
+    j, k = s.shape[:2]
+    if kde == "per-step":
+        clouds = s.permute(0, 2, 1, 3).reshape(j * t, k, 2)  # one KDE per (neighbour, step)
+        pts = torch.as_tensor(paths, dtype=torch.float64).permute(1, 0, 2)[None].expand(j, t, p, 2).reshape(j * t, p, 2)
+    elif kde == "pooled":
+        pooled = s.reshape(j, k * t, 2)
+        pick = torch.from_numpy(np.random.default_rng(0).choice(k * t, size=min(k * t, 2000), replace=False))
+        clouds = pooled[:, pick]
+        pts = torch.as_tensor(paths, dtype=torch.float64).reshape(1, p * t, 2).expand(j, p * t, 2)
+    else:
+        raise ValueError(f"kde={kde!r}: expected 'per-step' or 'pooled'")
+    ll = _clipped_log_density(clouds, pts)  # (G, M)
+    if kde == "per-step":
+        ll = ll.view(j, t, p)
+        return ll.amax(dim=(0, 1)).numpy()
+    return ll.view(j, p, t).amax(dim=(0, 2)).numpy()
+
+
+def _clipped_log_density(clouds: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    """KDE log-density clipped at SCORE_FLOOR; (G, n, 2) clouds, (G, M, 2) points -> (G, M).
+
+    A cloud is evaluated exactly only where an upper bound (nearest point of its bounding box,
+    largest kernel variance) can reach the floor; elsewhere the clipped value is the floor.
+    """
+    g, n, _ = clouds.shape
+    cov = kernel_covariance(clouds)
+    cov = cov + 1e-12 * torch.eye(2, dtype=cov.dtype)
+    lam_max = torch.linalg.eigvalsh(cov)[:, -1]
+    log_norm = -math.log(2 * math.pi) - 0.5 * torch.logdet(cov)
+    lo, hi = clouds.amin(1), clouds.amax(1)  # (G, 2)
+    gap = (lo[:, None] - pts).clamp(min=0) + (pts - hi[:, None]).clamp(min=0)  # (G, M, 2)
+    bound = -0.5 * gap.pow(2).sum(-1) / lam_max[:, None] + log_norm[:, None]
+    out = torch.full(pts.shape[:2], SCORE_FLOOR, dtype=torch.float64)
+    need = bound > SCORE_FLOOR
+    for gi in torch.nonzero(need.any(1)).flatten().tolist():
+        m = need[gi]
+        chol = torch.linalg.cholesky(cov[gi])
+        xw = torch.linalg.solve_triangular(chol, clouds[gi].T, upper=False).T  # (n, 2)
+        pw = torch.linalg.solve_triangular(chol, pts[gi][m].T, upper=False).T  # (m, 2)
+        maha = torch.cdist(pw, xw).pow(2)
+        ll = torch.logsumexp(-0.5 * maha, dim=1) - math.log(n) + log_norm[gi]
+        out[gi, m] = ll.clamp(min=SCORE_FLOOR)
+    return out
+
+
+# -- metrics --------------------------------------------------------------------------------------
+def roc_auc(labels: np.ndarray, scores: np.ndarray) -> float:
+    """Area under the ROC curve (rank statistic, ties counted half), as sklearn.metrics.roc_auc_score."""
+    from scipy.stats import rankdata
+
+    labels = np.asarray(labels, bool)
+    npos, nneg = labels.sum(), (~labels).sum()
+    if npos == 0 or nneg == 0:
+        return float("nan")
+    ranks = rankdata(scores)
+    return float((ranks[labels].sum() - npos * (npos + 1) / 2) / (npos * nneg))
+
+
+def average_precision_40(labels: np.ndarray, scores: np.ndarray) -> float:
+    """AP over the 40 recall levels 1/40 .. 1: mean of the interpolated precision max_{r' >= r} P(r')."""
+    labels = np.asarray(labels, bool)
+    if labels.sum() == 0:
+        return float("nan")
+    order = np.argsort(-scores, kind="stable")
+    s, y = scores[order], labels[order]
+    tp, fp = np.cumsum(y), np.cumsum(~y)
+    last = np.r_[np.flatnonzero(np.diff(s) != 0), len(s) - 1]  # one operating point per distinct threshold
+    precision, recall = tp[last] / (tp[last] + fp[last]), tp[last] / labels.sum()
+    levels = np.arange(1, 41) / 40
+    interp = [precision[recall >= r - 1e-12].max() if (recall >= r - 1e-12).any() else 0.0 for r in levels]
+    return float(np.mean(interp))
+
+
+def curves(labels: np.ndarray, scores: np.ndarray, thresholds: np.ndarray = THRESHOLDS) -> dict:
+    """ROC (fpr, tpr) and P-R (recall, precision) at 'collided when score > gamma' thresholds."""
+    labels = np.asarray(labels, bool)
+    pred = scores[None, :] > thresholds[:, None]
+    tp = (pred & labels).sum(1)
+    fp = (pred & ~labels).sum(1)
+    pos, neg = max(labels.sum(), 1), max((~labels).sum(), 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        precision = np.where(tp + fp > 0, tp / (tp + fp), 1.0)
+    return {"thresholds": thresholds.tolist(), "fpr": (fp / neg).tolist(), "tpr": (tp / pos).tolist(),
+            "recall": (tp / pos).tolist(), "precision": precision.tolist()}
+
+
+# -- the simulation -------------------------------------------------------------------------------
+@dataclass
+class NavScene:
+    robot: int  # window index of the robot
+    neighbours: np.ndarray  # window indices of its neighbours
+
+
+def find_scenes(windows: TrajWindows) -> list[NavScene]:
+    """Every test window that shares its file and last observed frame with another test window."""
+    key = np.char.add(np.char.add(windows.file.astype(str), "#"), windows.frame.astype(str))
+    scenes = []
+    for k in np.unique(key):
+        members = np.flatnonzero(key == k)
+        if len(members) > 1:
+            scenes += [NavScene(int(r), members[members != r]) for r in members]
+    return scenes
+
+
+def simulate(windows: TrajWindows, samples: np.ndarray, n_paths: int = 100, repeats: int = 5, seed: int = 0,
+             kde: str = "per-step", progress: bool = True) -> dict:
+    """Run both tasks. samples: (N, K, T, 2) predicted futures of every window, world frame."""
+    from tqdm import tqdm
+
+    scenes = find_scenes(windows)
+    per_repeat = []
+    for rep in range(repeats):
+        rng = np.random.default_rng(seed * 1000 + rep)
+        picked_safe, picked_random, all_scores, all_labels = [], [], [], []
+        for sc in tqdm(scenes, desc=f"navsim repeat {rep + 1}/{repeats}", disable=not progress, leave=False):
+            start, goal = windows.obs[sc.robot, -1].astype(float), windows.fut[sc.robot, -1].astype(float)
+            paths = bezier_paths(start, goal, n_paths, rng, windows.t_fut)
+            labels = collision_labels(paths, windows.fut[sc.neighbours])
+            scores = collision_scores(paths, samples[sc.neighbours], kde)
+            lowest = np.flatnonzero(scores == scores.min())
+            picked_safe.append(labels[rng.choice(lowest)])
+            picked_random.append(labels[rng.integers(n_paths)])
+            all_scores.append(scores)
+            all_labels.append(labels)
+        scores, labels = np.concatenate(all_scores), np.concatenate(all_labels)
+        per_repeat.append({"spcr": float(np.mean(picked_safe)), "spcr_random": float(np.mean(picked_random)),
+                           "auc": roc_auc(labels, scores), "ap40": average_precision_40(labels, scores),
+                           "collided_paths": int(labels.sum()), "free_paths": int((~labels).sum()),
+                           "curves": curves(labels, scores)})
+    summary = {k: {"mean": float(np.nanmean([r[k] for r in per_repeat])),
+                   "std": float(np.nanstd([r[k] for r in per_repeat]))}
+               for k in ("spcr", "spcr_random", "auc", "ap40")}
+    col = sum(r["collided_paths"] for r in per_repeat)
+    free = sum(r["free_paths"] for r in per_repeat)
+    return {"scenes": len(scenes), "paths_per_scene": n_paths, "repeats": repeats, "kde": kde,
+            "collided_to_free": f"1:{free / max(col, 1):.0f}", **summary, "per_repeat": per_repeat}
+
+
+def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n_paths: int = 100,
+               samples: int = 2000, repeats: int = 5, seed: int = 0, kde: str = "per-step",
+               device: str = "auto", progress: bool = True) -> dict:
+    """``bitrap navsim``: predict every test window of the scene, simulate, write JSON and plots."""
+    from bitrap.checkpoint import load_model
+    from bitrap.data import load_split
+    from bitrap.device import resolve_device
+    from bitrap.evaluate import sample_futures
+
+    model, cfg, _ = load_model(run_dir)
+    if scene is not None:
+        cfg.data.scene = scene
+    dev = resolve_device(device)
+    windows = load_split(cfg.data, "test", cfg.run.seed)
+    scenes = find_scenes(windows)
+    needed = np.unique(np.concatenate([[s.robot for s in scenes]] + [s.neighbours for s in scenes])) \
+        if scenes else np.zeros(0, int)
+    t0 = time.perf_counter()
+    pred = np.zeros((len(windows), samples, windows.t_fut, 2), np.float32) if len(needed) else None
+    if len(needed):
+        pred[needed] = sample_futures(model.to(dev), windows.subset(needed), samples, seed, batch_size=16,
+                                      device=dev, precision=cfg.run.precision, progress=progress)
+    t_pred = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = simulate(windows, pred, n_paths, repeats, seed, kde, progress) if scenes else {"scenes": 0}
+    result.update({"model": cfg.model.variant, "protocol": cfg.data.protocol, "scene": cfg.data.scene,
+                   "samples": samples, "seconds_predict": round(t_pred, 1),
+                   "seconds_simulate": round(time.perf_counter() - t0, 1), "run_dir": str(run_dir)})
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "navsim.json").write_text(json.dumps(result, indent=2))
+    if scenes:
+        from bitrap.plot import plot_navsim_curves
+
+        plot_navsim_curves(result, out)
+    return result

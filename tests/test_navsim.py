@@ -1,0 +1,70 @@
+import numpy as np
+from sklearn.metrics import precision_recall_curve, roc_auc_score
+
+from bitrap.navsim import (
+    SCORE_FLOOR,
+    average_precision_40,
+    bezier_paths,
+    collision_labels,
+    collision_scores,
+    find_scenes,
+    roc_auc,
+)
+
+
+def test_bezier_paths_start_and_end_where_they_must():
+    rng = np.random.default_rng(0)
+    start, goal = np.array([1.0, 2.0]), np.array([5.0, -1.0])
+    paths = bezier_paths(start, goal, 50, rng)
+    assert paths.shape == (50, 12, 2)
+    np.testing.assert_allclose(paths[:, -1], np.broadcast_to(goal, (50, 2)))
+    step = np.linalg.norm(goal - start) / 12
+    first = np.linalg.norm(paths[:, 0] - start, axis=1)
+    assert first.max() < 4 * step  # the first way-point is about one (curved, jittered) step away
+    assert len({tuple(p[5]) for p in paths}) == 50  # random curves
+
+
+def test_collision_labels():
+    path_through = np.linspace([0, 0], [11, 0], 12)[None]
+    far = path_through + np.array([0, 5.0])
+    gt = np.linspace([0, 0.1], [11, 0.1], 12)[None]  # walks 0.1 m beside the path, same timing
+    assert collision_labels(np.concatenate([path_through, far]), gt).tolist() == [True, False]
+    late = gt[:, ::-1]  # same places, opposite timing: only the middle crossing is close in time
+    assert collision_labels(path_through, late + np.array([0, 1.0])).tolist() == [False]
+
+
+def test_auc_and_ap40_agree_with_sklearn():
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        y = rng.random(300) < 0.1
+        s = np.round(rng.normal(size=300) + y, 1)  # with ties
+        assert abs(roc_auc(y, s) - roc_auc_score(y, s)) < 1e-12  # same statistic, up to rounding
+        precision, recall, _ = precision_recall_curve(y, s)
+        levels = np.arange(1, 41) / 40
+        ref = np.mean([precision[recall >= r].max() for r in levels])
+        assert abs(average_precision_40(y, s) - ref) < 1e-12
+
+
+def test_path_avoiding_the_predicted_crowd_scores_lowest():
+    rng = np.random.default_rng(1)
+    # A crowd predicted to stand around (5, 0) for all 12 steps; paths from (0, 0) to (10, 0).
+    crowd = rng.normal([5.0, 0.0], 0.3, size=(3, 2000, 12, 2))
+    straight = np.linspace([10 / 12, 0], [10, 0], 12)
+    detour = straight + np.array([0.0, 4.0]) * np.sin(np.linspace(0, np.pi, 12))[:, None]
+    detour[-1] = [10, 0]
+    scores = collision_scores(np.stack([straight, detour]), crowd)
+    assert scores[1] < scores[0] and scores[0] > SCORE_FLOOR
+    pooled = collision_scores(np.stack([straight, detour]), crowd, kde="pooled")
+    assert pooled[1] < pooled[0]
+
+
+def test_find_scenes_groups_by_file_and_frame():
+    from bitrap.data.simulator import simulate_windows
+
+    w = simulate_windows("test", n_agents=3, seed=0)
+    w.frame[:] = 70
+    w.file[:] = "a.txt"
+    w.file[0] = "b.txt"
+    scenes = find_scenes(w)
+    assert all(w.file[s.robot] == "a.txt" for s in scenes)
+    assert len(scenes) == len(w) - 1 and all(len(s.neighbours) == len(w) - 2 for s in scenes)
