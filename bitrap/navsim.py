@@ -267,7 +267,23 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
     out.mkdir(parents=True, exist_ok=True)
     (out / "navsim.json").write_text(json.dumps(result, indent=2))
     if scenes:
-        from bitrap.plot import plot_navsim_curves
+        from bitrap.plot import plot_navsim_curves, plot_navsim_scene
 
         plot_navsim_curves(result, out)
+        # Illustrate the first few scenes (seed's first repeat draws) that have a collided path.
+        rng, shown = np.random.default_rng(seed * 1000), 0
+        for sc in scenes:
+            start, goal = windows.obs[sc.robot, -1].astype(float), windows.fut[sc.robot, -1].astype(float)
+            paths = bezier_paths(start, goal, n_paths, rng, windows.t_fut)
+            labels = collision_labels(paths, windows.fut[sc.neighbours])
+            if not labels.any() or labels.all():
+                continue
+            scores = collision_scores(paths, pred[sc.neighbours], kde)
+            plot_navsim_scene(windows.obs[sc.robot], paths, scores, labels, windows.obs[sc.neighbours],
+                              pred[sc.neighbours][:, :200], out / f"navsim_scene_{shown}.png",
+                              f"{windows.file[sc.robot]} frame {windows.frame[sc.robot]}: "
+                              f"{labels.sum()} of {n_paths} paths collide")
+            shown += 1
+            if shown == 3:
+                break
     return result

@@ -141,3 +141,41 @@ def plot_navsim_curves(result: dict, out: str | Path) -> list[Path]:
                            f"{result['model']} on {result['scene']} ({result['protocol']}): "
                            f"{metric.upper()} {m['mean']:.3f} ± {m['std']:.3f}"))
     return paths
+
+
+def plot_navsim_scene(robot_obs: np.ndarray, paths: np.ndarray, scores: np.ndarray, labels: np.ndarray,
+                      neighbour_obs: np.ndarray, neighbour_samples: np.ndarray, path: str | Path,
+                      title: str = "", grid: int = 100) -> Path:
+    """Candidate paths (coloured by collision score, collided ones dashed, the safest thick) over
+    the neighbours' predicted density, with the neighbours' observed tracks and walking directions."""
+    from scipy.stats import gaussian_kde
+
+    plt, fig, axes = _grid(1)
+    ax = axes[0, 0]
+    pts = neighbour_samples.reshape(-1, 2)
+    allp = np.concatenate([pts, paths.reshape(-1, 2), robot_obs, neighbour_obs.reshape(-1, 2)])
+    lo, hi = np.percentile(allp, 1, axis=0) - 1.0, np.percentile(allp, 99, axis=0) + 1.0
+    xs, ys = np.meshgrid(np.linspace(lo[0], hi[0], grid), np.linspace(lo[1], hi[1], grid))
+    sub = pts[np.random.default_rng(0).choice(len(pts), min(len(pts), 8000), replace=False)]
+    dens = gaussian_kde(sub.T)(np.stack([xs.ravel(), ys.ravel()])).reshape(grid, grid)
+    ax.pcolormesh(xs, ys, dens, cmap="Greys", shading="auto")
+    norm = plt.Normalize(scores.min(), max(scores.max(), scores.min() + 1e-6))
+    cmap = plt.get_cmap("viridis")
+    start = robot_obs[-1]
+    for p, s, lab in zip(paths, scores, labels):
+        q = np.concatenate([start[None], p])
+        ax.plot(q[:, 0], q[:, 1], "--" if lab else "-", color=cmap(norm(s)), lw=0.8, alpha=0.8)
+    best = np.argmin(scores)
+    q = np.concatenate([start[None], paths[best]])
+    ax.plot(q[:, 0], q[:, 1], "-", color="tab:red", lw=2.5, label="safest path")
+    for o in neighbour_obs:
+        ax.plot(o[:, 0], o[:, 1], "-", color="tab:orange", lw=1.5)
+        ax.annotate("", xy=o[-1], xytext=o[-2], arrowprops={"arrowstyle": "->", "color": "tab:orange"})
+    ax.plot(robot_obs[:, 0], robot_obs[:, 1], "o-", color="tab:blue", ms=3, label="robot (observed)")
+    ax.scatter(*paths[0, -1], marker="*", s=120, color="tab:red", label="goal", zorder=5)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.legend(fontsize=7, loc="best")
+    fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="collision score (max log-density)")
+    return _save(plt, fig, path, title)

@@ -68,3 +68,20 @@ def test_find_scenes_groups_by_file_and_frame():
     scenes = find_scenes(w)
     assert all(w.file[s.robot] == "a.txt" for s in scenes)
     assert len(scenes) == len(w) - 1 and all(len(s.neighbours) == len(w) - 2 for s in scenes)
+
+
+def test_navsim_end_to_end_on_simulated_walkers(tmp_path, tiny_overrides):
+    import json
+
+    from bitrap.config import load_config
+    from bitrap.navsim import run_navsim
+    from bitrap.train import fit
+
+    run = tmp_path / "run"
+    fit(load_config(None, [*tiny_overrides, "data.sim_agents=12", "optim.epochs=1"]), run, progress=False)
+    r = run_navsim(run, tmp_path / "nav", n_paths=10, samples=40, repeats=2, progress=False)
+    saved = json.loads((tmp_path / "nav" / "navsim.json").read_text())
+    assert saved["scenes"] == r["scenes"] > 0 and len(saved["per_repeat"]) == 2
+    for key in ("spcr", "spcr_random", "auc", "ap40"):
+        assert set(saved[key]) == {"mean", "std"}
+    assert (tmp_path / "nav" / "navsim_roc.png").is_file() and (tmp_path / "nav" / "navsim_pr.png").is_file()
