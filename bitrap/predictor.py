@@ -1,0 +1,188 @@
+"""Use a trained model outside the benchmark: ``Predictor`` for batches of tracks, and
+``OnlinePredictor`` for detections arriving frame by frame.
+
+    p = Predictor.load("runs/np_hotel")                  # a run directory or a .safetensors file
+    out = p.predict(tracks, samples=20, seed=0)           # tracks: (N, T, 2) array at the model's dt,
+                                                          # or a frame/agent/x/y table + fps
+    out.futures  # (N, K, T_fut, 2) world frame, the caller's units; out.agent_ids in the same order
+
+Inputs go through the same feature code as training (honest protocol: backward differences of
+the observed steps), so a prediction equals ``bitrap eval``'s for the same checkpoint and seed.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bitrap.checkpoint import load_model
+from bitrap.config import Config
+from bitrap.data.batch import TrajWindows
+from bitrap.data.features import backward_derivatives
+from bitrap.device import resolve_device
+from bitrap.evaluate import sample_futures
+from bitrap.models import BiTraPGMM
+
+log = logging.getLogger("bitrap.predictor")
+
+PIXEL_SPEED = 20.0  # m/s: median speeds above this suggest pixel coordinates fed to a metre model
+
+
+@dataclass
+class PredictionResult:
+    """Sampled futures for the agents that could be predicted, in the caller's world frame."""
+
+    agent_ids: list  # (N,) in the order of the arrays below
+    futures: np.ndarray  # (N, K, T_fut, 2) positions; K = 1 for deterministic models
+    goals: np.ndarray  # (N, K, 2) end points of the sampled futures
+    dt: float  # seconds between future steps
+    skipped: dict = field(default_factory=dict)  # agent id -> reason it was not predicted
+    mixture: dict | None = None  # GMM only: weights (N, C), goal_mean (N, C, 2), goal_cov (N, C, 2, 2)
+
+
+class Predictor:
+    """A trained model with its protocol, ready to predict from observed tracks."""
+
+    def __init__(self, model, cfg: Config, dt: float, device: str = "cpu"):
+        self.model, self.cfg, self.dt = model, cfg, dt
+        self.device = resolve_device(device)
+        self.model.to(self.device).eval()
+
+    @classmethod
+    def load(cls, source: str | os.PathLike, device: str = "cpu", checkpoint: str = "best") -> Predictor:
+        """From a run directory or a ``.safetensors`` checkpoint (with its ``.json`` sidecar)."""
+        model, cfg, meta = load_model(source, checkpoint)
+        if cfg.data.protocol != "honest":
+            log.warning("%s was trained with data.protocol=%r, whose inputs read future positions; its "
+                        "predictions from observed tracks alone are not what it was trained for",
+                        source, cfg.data.protocol)
+        return cls(model, cfg, float(meta.get("dt", 0.4)), device)
+
+    @property
+    def t_obs(self) -> int:
+        return self.cfg.data.t_obs
+
+    @property
+    def min_history(self) -> int:
+        """Fewest observed steps the model was trained with."""
+        return self.cfg.data.min_history
+
+    def predict(self, tracks, samples: int = 20, seed: int | None = None, fps: float | None = None,
+                max_gap: float | None = None) -> PredictionResult:
+        """Predict every agent of ``tracks`` with enough history.
+
+        ``tracks``: an array (N, T, 2) of positions at the model's dt (the last ``t_obs`` steps are
+        used), or a long table (pandas DataFrame, or a CSV path) with columns ``frame, agent, x, y``
+        and its frame rate ``fps``; such tracks are resampled to the model's dt by linear
+        interpolation (a gap longer than ``max_gap`` seconds, default 2 dt, cannot be bridged).
+        """
+        if isinstance(tracks, (str, os.PathLike)) or _is_dataframe(tracks):
+            if fps is None:
+                raise ValueError("fps is required with a frame/agent/x/y table (frames per second of 'frame')")
+            ids, hist, skipped = tracks_from_table(tracks, fps, self.dt, self.t_obs, self.min_history,
+                                                   max_gap if max_gap is not None else 2 * self.dt)
+        else:
+            ids, hist, skipped = self._from_array(np.asarray(tracks, dtype=np.float64))
+        _warn_units(hist, self.dt)
+        if not ids:
+            k = samples if self.model.stochastic else 1
+            return PredictionResult([], np.zeros((0, k, self.cfg.data.t_fut, 2)), np.zeros((0, k, 2)), self.dt,
+                                    skipped)
+        windows = windows_from_histories(hist, self.dt, self.t_obs, self.cfg.data.t_fut)
+        seed = int(np.random.default_rng().integers(2**31)) if seed is None else seed
+        fut = sample_futures(self.model, windows, samples, seed, device=self.device,
+                             precision=self.cfg.run.precision)
+        mixture = None
+        if isinstance(self.model, BiTraPGMM):
+            b = windows.batch(np.arange(len(windows)), self.device)
+            with torch.no_grad():
+                m = self.model.mixture(b.x, b.obs_len)
+            mixture = {"weights": m.log_pi.exp().cpu().numpy(),
+                       "goal_mean": (m.goal_mu + b.last_pos[:, None]).cpu().numpy(),
+                       "goal_cov": m.goal_cov.cpu().numpy()}
+        return PredictionResult(ids, fut, fut[:, :, -1], self.dt, skipped, mixture)
+
+    def _from_array(self, arr: np.ndarray) -> tuple[list, list[np.ndarray], dict]:
+        if arr.ndim != 3 or arr.shape[-1] != 2:
+            raise ValueError(f"tracks has shape {arr.shape}, expected (N, T, 2) positions")
+        if not np.isfinite(arr).all():
+            bad = np.argwhere(~np.isfinite(arr))[0]
+            raise ValueError(f"tracks[{bad[0]}, {bad[1]}] is not finite")
+        if arr.shape[1] < self.min_history:
+            raise ValueError(f"tracks have {arr.shape[1]} steps; this model needs at least {self.min_history}")
+        return list(range(len(arr))), [a[-self.t_obs:] for a in arr], {}
+
+
+def _is_dataframe(x) -> bool:
+    return type(x).__name__ == "DataFrame" and hasattr(x, "columns")
+
+
+def tracks_from_table(table, fps: float, dt: float, t_obs: int, min_history: int,
+                      max_gap: float) -> tuple[list, list[np.ndarray], dict]:
+    """Per agent, the last observed steps resampled at ``dt``, ending at the agent's last detection.
+
+    Returns (agent ids, histories of 1..t_obs positions, skipped {id: reason}).
+    """
+    import pandas as pd
+
+    name = str(table) if isinstance(table, (str, os.PathLike)) else "table"
+    if isinstance(table, (str, os.PathLike)):
+        path = Path(table)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such tracks file")
+        table = pd.read_csv(path)
+    missing = {"frame", "agent", "x", "y"} - set(table.columns)
+    if missing:
+        raise ValueError(f"{name}: missing column(s) {sorted(missing)}; expected frame, agent, x, y "
+                         f"(got {list(table.columns)})")
+    for col in ("frame", "x", "y"):
+        values = pd.to_numeric(table[col], errors="coerce")
+        bad = np.flatnonzero(~np.isfinite(values.to_numpy(dtype=float)))
+        if len(bad):
+            raise ValueError(f"{name}: row {bad[0] + 2}: column {col!r} is not a finite number "
+                             f"({table[col].iloc[bad[0]]!r})")
+    ids, hist, skipped = [], [], {}
+    for agent, g in table.groupby("agent", sort=False):
+        t = g["frame"].to_numpy(dtype=float) / fps
+        if np.any(np.diff(t) <= 0):
+            raise ValueError(f"{name}: agent {agent!r}: frames are not strictly increasing")
+        xy = g[["x", "y"]].to_numpy(dtype=float)
+        if len(t) > 1 and np.diff(t).max() > max_gap:
+            cut = np.flatnonzero(np.diff(t) > max_gap)[-1] + 1  # keep the part after the last long gap
+            t, xy = t[cut:], xy[cut:]
+        steps = int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1
+        n = min(steps, t_obs)
+        if n < min_history:
+            skipped[agent] = f"{n} step(s) of history at dt={dt} s after gaps > {max_gap} s; needs {min_history}"
+            continue
+        times = t[-1] - dt * np.arange(n - 1, -1, -1)
+        hist.append(np.stack([np.interp(times, t, xy[:, 0]), np.interp(times, t, xy[:, 1])], -1))
+        ids.append(agent)
+    return ids, hist, skipped
+
+
+def windows_from_histories(hist: list[np.ndarray], dt: float, t_obs: int, t_fut: int) -> TrajWindows:
+    """Histories of 1..t_obs positions -> left-padded windows with honest features (no future)."""
+    n = len(hist)
+    obs = np.zeros((n, t_obs, 2))
+    obs_len = np.array([len(h) for h in hist], dtype=np.int64)
+    for i, h in enumerate(hist):
+        obs[i, t_obs - len(h):] = h
+        obs[i, :t_obs - len(h)] = h[0]
+    valid = (np.arange(t_obs)[None, :] >= (t_obs - obs_len)[:, None])[..., None]
+    feat = np.concatenate([obs * valid, backward_derivatives(obs, obs_len, dt)], -1)
+    return TrajWindows(obs=obs.astype(np.float32), fut=np.zeros((n, t_fut, 2), np.float32),
+                       feat=feat.astype(np.float32), obs_len=obs_len, file=np.full(n, "live"),
+                       agent_id=np.arange(n), frame=np.zeros(n, np.int64), dt=dt)
+
+
+def _warn_units(hist: list[np.ndarray], dt: float) -> None:
+    speeds = [np.linalg.norm(np.diff(h, axis=0), axis=1) / dt for h in hist if len(h) > 1]
+    if speeds and np.median(np.concatenate(speeds)) > PIXEL_SPEED:
+        log.warning("median speed %.0f units/s: these look like pixel coordinates, but the model "
+                    "expects metres", float(np.median(np.concatenate(speeds))))

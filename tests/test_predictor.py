@@ -1,0 +1,71 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from bitrap.checkpoint import load_model
+from bitrap.config import load_config
+from bitrap.data import load_split
+from bitrap.evaluate import sample_futures
+from bitrap.predictor import Predictor
+from bitrap.train import fit
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    overrides = ["data.source=simulator", "data.sim_agents=40", "model.hidden=32", "model.latent=8",
+                 "model.mlp=[32,16]", "model.future_hidden=8", "model.decoder_input=16", "model.k_train=5",
+                 "optim.batch_size=32", "optim.epochs=1", "run.eval_samples=5"]
+    path = tmp_path_factory.mktemp("pred") / "run"
+    fit(load_config(None, overrides), path, progress=False)
+    return path
+
+
+def test_predictor_equals_eval_on_the_same_windows(run):
+    model, cfg, _ = load_model(run)
+    w = load_split(cfg.data, "test", cfg.run.seed)
+    ref = sample_futures(model, w, 7, seed=3)
+    out = Predictor.load(run).predict(w.obs.astype(np.float64), samples=7, seed=3)
+    assert out.futures.shape == ref.shape and out.agent_ids == list(range(len(w)))
+    np.testing.assert_allclose(out.futures, ref, atol=1e-4)
+    np.testing.assert_array_equal(out.goals, out.futures[:, :, -1])
+
+
+def test_table_input_is_resampled_and_short_tracks_are_skipped(run, tmp_path):
+    p = Predictor.load(run)
+    model, cfg, _ = load_model(run)
+    w = load_split(cfg.data, "test", cfg.run.seed)
+    rows = []
+    # Agent "a": window 0 observed at 10 fps (4 frames per 0.4 s step, linear in between).
+    obs = w.obs[0].astype(np.float64)
+    for i in range(len(obs) - 1):
+        for j in range(4):
+            x = obs[i] + (obs[i + 1] - obs[i]) * j / 4
+            rows.append((4 * i + j, "a", x[0], x[1]))
+    rows.append((4 * (len(obs) - 1), "a", *obs[-1]))
+    rows.append((0, "b", 0.0, 0.0))  # one detection only: cannot be predicted (min_history 2)
+    table = pd.DataFrame(rows, columns=["frame", "agent", "x", "y"])
+    csv = tmp_path / "tracks.csv"
+    table.to_csv(csv, index=False)
+    out = p.predict(csv, samples=5, seed=1, fps=10.0)
+    assert out.agent_ids == ["a"] and "b" in out.skipped
+    ref = p.predict(obs[None], samples=5, seed=1)
+    np.testing.assert_allclose(out.futures, ref.futures, atol=1e-4)
+
+
+def test_bad_inputs_give_clear_errors(run, tmp_path, caplog):
+    p = Predictor.load(run)
+    with pytest.raises(ValueError, match=r"expected \(N, T, 2\)"):
+        p.predict(np.zeros((3, 8)))
+    with pytest.raises(ValueError, match="fps is required"):
+        p.predict(pd.DataFrame({"frame": [0], "agent": [1], "x": [0.0], "y": [0.0]}))
+    with pytest.raises(ValueError, match=r"missing column\(s\) \['y'\]"):
+        p.predict(pd.DataFrame({"frame": [0], "agent": [1], "x": [0.0]}), fps=2.5)
+    bad = pd.DataFrame({"frame": [0, 1], "agent": [1, 1], "x": [0.0, float("nan")], "y": [0.0, 1.0]})
+    with pytest.raises(ValueError, match="row 3: column 'x' is not a finite number"):
+        p.predict(bad, fps=2.5)
+    back = pd.DataFrame({"frame": [2, 1], "agent": [1, 1], "x": [0.0, 1.0], "y": [0.0, 1.0]})
+    with pytest.raises(ValueError, match="not strictly increasing"):
+        p.predict(back, fps=2.5)
+    pixels = np.cumsum(np.full((2, 8, 2), 40.0), axis=1)  # 100 px/s-like steps
+    p.predict(pixels, samples=2, seed=0)
+    assert "look like pixel coordinates" in caplog.text
