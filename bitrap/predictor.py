@@ -146,24 +146,12 @@ def tracks_from_table(table, fps: float, dt: float, t_obs: int, min_history: int
         if len(bad):
             raise ValueError(f"{name}: row {bad[0] + 2}: column {col!r} is not a finite number "
                              f"({table[col].iloc[bad[0]]!r})")
-    ids, hist, skipped = [], [], {}
     for agent, g in table.groupby("agent", sort=False):
-        t = g["frame"].to_numpy(dtype=float) / fps
-        if np.any(np.diff(t) <= 0):
+        if np.any(np.diff(g["frame"].to_numpy(dtype=float)) <= 0):
             raise ValueError(f"{name}: agent {agent!r}: frames are not strictly increasing")
-        xy = g[["x", "y"]].to_numpy(dtype=float)
-        if len(t) > 1 and np.diff(t).max() > max_gap:
-            cut = np.flatnonzero(np.diff(t) > max_gap)[-1] + 1  # keep the part after the last long gap
-            t, xy = t[cut:], xy[cut:]
-        steps = int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1
-        n = min(steps, t_obs)
-        if n < min_history:
-            skipped[agent] = f"{n} step(s) of history at dt={dt} s after gaps > {max_gap} s; needs {min_history}"
-            continue
-        times = t[-1] - dt * np.arange(n - 1, -1, -1)
-        hist.append(np.stack([np.interp(times, t, xy[:, 0]), np.interp(times, t, xy[:, 1])], -1))
-        ids.append(agent)
-    return ids, hist, skipped
+    rows = list(zip(table["frame"].to_numpy(dtype=float) / fps, table["agent"], table["x"].to_numpy(dtype=float),
+                    table["y"].to_numpy(dtype=float)))
+    return _histories_from_rows(rows, dt, t_obs, min_history, max_gap)
 
 
 def windows_from_histories(hist: list[np.ndarray], dt: float, t_obs: int, t_fut: int) -> TrajWindows:
@@ -186,3 +174,76 @@ def _warn_units(hist: list[np.ndarray], dt: float) -> None:
     if speeds and np.median(np.concatenate(speeds)) > PIXEL_SPEED:
         log.warning("median speed %.0f units/s: these look like pixel coordinates, but the model "
                     "expects metres", float(np.median(np.concatenate(speeds))))
+
+
+class OnlinePredictor:
+    """Feed detections frame by frame; get predictions for every agent with enough history.
+
+        online = OnlinePredictor(Predictor.load("runs/np_hotel"), samples=20, timeout=2.0)
+        result = online.update(t, {7: (1.2, 3.4), 9: (0.5, -1.0)})   # t in seconds
+
+    Each agent keeps its recent detections (enough to cover ``t_obs`` steps); detections are
+    resampled to the model's dt by interpolation, ending at the agent's latest one. Agents not
+    detected for ``timeout`` seconds are dropped.
+    """
+
+    def __init__(self, predictor: Predictor, samples: int = 20, timeout: float = 2.0, seed: int = 0,
+                 max_gap: float | None = None):
+        self.predictor, self.samples, self.timeout, self.seed = predictor, samples, timeout, seed
+        self.max_gap = max_gap if max_gap is not None else 2 * predictor.dt
+        self._tracks: dict = {}  # agent id -> list of (time, x, y)
+        self._calls = 0
+
+    @property
+    def agents(self) -> list:
+        return list(self._tracks)
+
+    def update(self, frame_time: float, detections: dict) -> PredictionResult:
+        """Add the detections {agent_id: (x, y)} seen at ``frame_time`` (s) and predict."""
+        horizon = self.predictor.dt * self.predictor.t_obs + self.max_gap
+        for agent, (x, y) in detections.items():
+            if not (np.isfinite(x) and np.isfinite(y)):
+                raise ValueError(f"agent {agent!r} at t={frame_time}: non-finite position ({x}, {y})")
+            track = self._tracks.setdefault(agent, [])
+            if track and frame_time <= track[-1][0]:
+                raise ValueError(f"agent {agent!r}: time {frame_time} is not after its last detection "
+                                 f"at {track[-1][0]}")
+            track.append((frame_time, float(x), float(y)))
+            while track and track[0][0] < frame_time - horizon:
+                track.pop(0)
+        for agent in [a for a, tr in self._tracks.items() if frame_time - tr[-1][0] > self.timeout]:
+            del self._tracks[agent]
+        rows = [(t, a, x, y) for a, tr in self._tracks.items() for (t, x, y) in tr]
+        p = self.predictor
+        ids, hist, skipped = _histories_from_rows(rows, p.dt, p.t_obs, p.min_history, self.max_gap)
+        self._calls += 1
+        if not ids:
+            k = self.samples if p.model.stochastic else 1
+            return PredictionResult([], np.zeros((0, k, p.cfg.data.t_fut, 2)), np.zeros((0, k, 2)), p.dt, skipped)
+        windows = windows_from_histories(hist, p.dt, p.t_obs, p.cfg.data.t_fut)
+        fut = sample_futures(p.model, windows, self.samples, self.seed + self._calls, device=p.device,
+                             precision=p.cfg.run.precision)
+        return PredictionResult(ids, fut, fut[:, :, -1], p.dt, skipped)
+
+
+def _histories_from_rows(rows: list[tuple], dt: float, t_obs: int, min_history: int,
+                         max_gap: float) -> tuple[list, list[np.ndarray], dict]:
+    """(time seconds, agent, x, y) rows -> histories as :func:`tracks_from_table`, without pandas."""
+    by_agent: dict = {}
+    for t, a, x, y in rows:
+        by_agent.setdefault(a, []).append((t, x, y))
+    ids, hist, skipped = [], [], {}
+    for agent, pts in by_agent.items():
+        arr = np.array(sorted(pts))
+        t, xy = arr[:, 0], arr[:, 1:]
+        if len(t) > 1 and np.diff(t).max() > max_gap:
+            cut = np.flatnonzero(np.diff(t) > max_gap)[-1] + 1
+            t, xy = t[cut:], xy[cut:]
+        n = min(int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1, t_obs)
+        if n < min_history:
+            skipped[agent] = f"{n} step(s) of history; needs {min_history}"
+            continue
+        times = t[-1] - dt * np.arange(n - 1, -1, -1)
+        hist.append(np.stack([np.interp(times, t, xy[:, 0]), np.interp(times, t, xy[:, 1])], -1))
+        ids.append(agent)
+    return ids, hist, skipped

@@ -69,3 +69,22 @@ def test_bad_inputs_give_clear_errors(run, tmp_path, caplog):
     pixels = np.cumsum(np.full((2, 8, 2), 40.0), axis=1)  # 100 px/s-like steps
     p.predict(pixels, samples=2, seed=0)
     assert "look like pixel coordinates" in caplog.text
+
+
+def test_online_predictor_follows_and_drops_agents(run):
+    from bitrap.predictor import OnlinePredictor
+
+    online = OnlinePredictor(Predictor.load(run), samples=4, timeout=1.0)
+    out = None
+    for step in range(10):
+        t = 0.4 * step
+        dets = {"walker": (0.5 * step, 0.0)}
+        if step < 3:
+            dets["leaver"] = (0.0, 0.3 * step)
+        out = online.update(t, dets)
+        if step == 0:
+            assert out.agent_ids == [] and set(out.skipped) == {"walker", "leaver"}
+    assert out.agent_ids == ["walker"] and "leaver" not in online.agents  # dropped after the timeout
+    assert out.futures.shape == (1, 4, 12, 2)
+    with pytest.raises(ValueError, match="not after its last detection"):
+        online.update(0.0, {"walker": (0.0, 0.0)})
