@@ -11,6 +11,7 @@ import statistics
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from bitrap.config import Config
@@ -82,6 +83,28 @@ def inference_ms(cfg: Config, agents: int, samples: int, precision: str, repeats
     return _median_ms(run, repeats)
 
 
+def online_update_ms(threads: int, repeats: int, agents: int = 50) -> float:
+    """Median ms of one OnlinePredictor.update for ``agents`` walkers (untrained BiTraP-NP)."""
+    from bitrap.predictor import OnlinePredictor, Predictor
+
+    torch.set_num_threads(threads)
+    cfg = Config()
+    torch.manual_seed(0)
+    online = OnlinePredictor(Predictor(build_model(cfg.model), cfg, dt=0.4), samples=20)
+    rng = np.random.default_rng(0)
+    start, vel = rng.uniform(-10, 10, (agents, 2)), rng.normal(0, 1, (agents, 2))
+    state = {"t": 0}
+
+    def update():
+        t = 0.4 * state["t"]
+        online.update(t, {i: tuple(start[i] + vel[i] * t) for i in range(agents)})
+        state["t"] += 1
+
+    for _ in range(8):  # fill the histories
+        update()
+    return _median_ms(update, repeats, warmup=0)
+
+
 def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats: int = 20) -> dict:
     """Measure and write the benchmark tables; returns the raw figures."""
     torch.set_num_threads(threads)
@@ -106,14 +129,20 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
         for agents, samples in ((1, 20), (1, 2000), (256, 20)):
             if variant == "bitrap_d" and samples != 20:
                 continue
-            for precision in ("fp32", "bf16"):
-                reps = repeats if agents * samples <= 2000 else max(5, repeats // 4)
-                ms = inference_ms(cfg, agents, samples, precision, reps)
-                key = f"{variant}_{agents}x{samples}_{precision}"
-                results["inference_ms"][key] = ms
-                thr = agents * samples / ms * 1000
-                rows_inf.append(f"| {variant} | {agents} | {samples if variant != 'bitrap_d' else 1} | "
-                                f"{precision} | {ms:.1f} | {thr:,.0f} |")
+            # Small problems can run faster on one thread (less OpenMP overhead): measure both.
+            for n_threads in sorted({1, threads}) if agents * samples <= 20 else (threads,):
+                torch.set_num_threads(n_threads)
+                for precision in ("fp32", "bf16"):
+                    reps = repeats if agents * samples <= 2000 else max(5, repeats // 4)
+                    ms = inference_ms(cfg, agents, samples, precision, reps)
+                    key = f"{variant}_{agents}x{samples}_{precision}_t{n_threads}"
+                    results["inference_ms"][key] = ms
+                    thr = agents * samples / ms * 1000
+                    rows_inf.append(f"| {variant} | {agents} | {samples if variant != 'bitrap_d' else 1} | "
+                                    f"{n_threads} | {precision} | {ms:.1f} | {thr:,.0f} |")
+            torch.set_num_threads(threads)
+    online = online_update_ms(threads, repeats)
+    results["online_update_ms"] = online
     m = results["machine"]
     text = "\n".join([
         "# Benchmarks",
@@ -131,9 +160,13 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
         "",
         "## Inference (encoder + prior + goals + decoder, random inputs)",
         "",
-        "| model | agents | samples | precision | ms | trajectories / s |",
-        "|---|---|---|---|---|---|",
+        "| model | agents | samples | threads | precision | ms | trajectories / s |",
+        "|---|---|---|---|---|---|---|",
         *rows_inf,
+        "",
+        "## OnlinePredictor update (BiTraP-NP, 50 agents with 8 steps of history, 20 samples each)",
+        "",
+        f"{online:.1f} ms per `update` (median), {threads} threads, fp32: resampling, features, prediction.",
         "",
     ])
     out.parent.mkdir(parents=True, exist_ok=True)
