@@ -17,6 +17,7 @@ EXAMPLES = {
     "bench": "bitrap bench --out docs/benchmarks.md",
     "plot": "bitrap plot runs/np_hotel --split test --out plots/",
     "data": "bitrap data download eth-ucy --to data/",
+    "predict": "bitrap predict --model runs/np_hotel --tracks tracks.csv --fps 2.5 --out preds.csv --plot preds.png",
     "navsim": "bitrap navsim runs/np_hotel --scene hotel --paths 100 --samples 2000 --repeats 5 --out navsim/",
 }
 
@@ -88,6 +89,16 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--samples", type=int, default=20)
     pl.add_argument("--seed", type=int, default=0)
     pl.add_argument("--data-root")
+
+    pr = add("predict", "predict futures for tracks in a frame,agent,x,y CSV")
+    pr.add_argument("--model", required=True, help="run directory or .safetensors checkpoint")
+    pr.add_argument("--tracks", required=True, help="CSV with columns frame, agent, x, y")
+    pr.add_argument("--fps", type=float, default=2.5, help="frame rate of the 'frame' column (default 2.5)")
+    pr.add_argument("--samples", type=int, default=20)
+    pr.add_argument("--seed", type=int, default=0)
+    pr.add_argument("--out", required=True, help="preds.csv (frame, agent, sample, x, y) or preds.npz")
+    pr.add_argument("--plot", help="also draw past, samples and goals to this PNG")
+    pr.add_argument("--device", default="cpu")
 
     nv = add("navsim", "robot-navigation simulation: safest-path collision rate, ROC and P-R")
     nv.add_argument("run_dir")
@@ -183,6 +194,17 @@ def _plot(a) -> int:
     return 0
 
 
+def _predict(a) -> int:
+    from bitrap.predictor import Predictor, write_predictions
+
+    res = Predictor.load(a.model, device=a.device).predict(a.tracks, samples=a.samples, seed=a.seed, fps=a.fps)
+    write_predictions(res, a.out, a.tracks, a.fps, plot=a.plot)
+    print(f"{len(res.agent_ids)} agents predicted ({len(res.skipped)} skipped) -> {a.out}")
+    for agent, why in res.skipped.items():
+        print(f"  skipped {agent}: {why}")
+    return 0
+
+
 def _navsim(a) -> int:
     from bitrap.navsim import run_navsim
 
@@ -211,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         h.setLevel(logging.WARNING)
     a = _parser().parse_args(argv)
     handler = {"train": _train, "eval": _eval, "reproduce": _reproduce, "demo": _demo, "bench": _bench,
-               "plot": _plot, "data": _data, "navsim": _navsim}[a.verb]
+               "plot": _plot, "data": _data, "navsim": _navsim, "predict": _predict}[a.verb]
     from bitrap.config import ConfigError
     from bitrap.data.download import DownloadError
     from bitrap.data.eth_ucy import DataFormatError

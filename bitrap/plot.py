@@ -39,7 +39,7 @@ def _ellipse(ax, mean: np.ndarray, cov: np.ndarray, alpha: float, color: str) ->
     ax.add_patch(Ellipse(mean, w, h, angle=angle, facecolor=color, edgecolor=color, alpha=alpha, lw=1))
 
 
-def plot_samples(obs: np.ndarray, gt: np.ndarray, pred: np.ndarray, path: str | Path, title: str = "",
+def plot_samples(obs: np.ndarray, gt: np.ndarray | None, pred: np.ndarray, path: str | Path, title: str = "",
                  labels: list[str] | None = None, baseline: np.ndarray | None = None,
                  goal_mixture: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Path:
     """One panel per agent: obs (N, T_obs, 2), gt (N, T, 2), pred (N, K, T, 2), optional baseline
@@ -64,8 +64,9 @@ def plot_samples(obs: np.ndarray, gt: np.ndarray, pred: np.ndarray, path: str | 
             b = np.concatenate([obs[i, -1:], baseline[i]])
             ax.plot(b[:, 0], b[:, 1], "--", color="tab:gray", lw=1.5, label="constant velocity")
         ax.plot(obs[i, :, 0], obs[i, :, 1], "o-", color="tab:blue", ms=3, lw=2, label="observed")
-        g = np.concatenate([obs[i, -1:], gt[i]])
-        ax.plot(g[:, 0], g[:, 1], "o-", color="tab:green", ms=3, lw=2, label="ground truth")
+        if gt is not None:
+            g = np.concatenate([obs[i, -1:], gt[i]])
+            ax.plot(g[:, 0], g[:, 1], "o-", color="tab:green", ms=3, lw=2, label="ground truth")
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")

@@ -247,3 +247,54 @@ def _histories_from_rows(rows: list[tuple], dt: float, t_obs: int, min_history: 
         hist.append(np.stack([np.interp(times, t, xy[:, 0]), np.interp(times, t, xy[:, 1])], -1))
         ids.append(agent)
     return ids, hist, skipped
+
+
+def write_predictions(result: PredictionResult, out: str | os.PathLike, tracks: str | os.PathLike | None = None,
+                      fps: float | None = None, plot: str | os.PathLike | None = None) -> Path:
+    """Save a result as long CSV (frame, agent, sample, x, y) or .npz; optionally plot it.
+
+    Future frames continue each agent's last frame of ``tracks`` at the table's ``fps`` (CSV only).
+    """
+    import pandas as pd
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    n, k, t, _ = result.futures.shape
+    tmp = out.with_name(f".{out.name}.tmp")
+    if out.suffix == ".npz":
+        with open(tmp, "wb") as f:
+            np.savez(f, futures=result.futures, goals=result.goals, agent_ids=np.asarray(result.agent_ids, str),
+                     dt=result.dt)
+    elif out.suffix == ".csv":
+        last = {}
+        if tracks is not None and fps is not None:
+            table = pd.read_csv(tracks)
+            last = table.groupby("agent")["frame"].max().to_dict()
+        step = result.dt * fps if fps else 1.0
+        agent = np.repeat(np.asarray(result.agent_ids, dtype=object), k * t)
+        base = np.array([last.get(a, 0) for a in result.agent_ids], dtype=float)
+        frame = (base[:, None, None] + step * np.arange(1, t + 1)[None, None, :]).repeat(k, 1).reshape(-1)
+        sample = np.tile(np.repeat(np.arange(k), t), n)
+        xy = result.futures.reshape(-1, 2)
+        pd.DataFrame({"frame": np.round(frame, 6), "agent": agent, "sample": sample, "x": xy[:, 0],
+                      "y": xy[:, 1]}).to_csv(tmp, index=False)
+    else:
+        raise ValueError(f"--out {out}: expected a .csv or .npz file name")
+    os.replace(tmp, out)
+    if plot is not None and n:
+        if tracks is None:
+            raise ValueError("plotting needs the observed tracks (tracks=...)")
+        from bitrap.plot import plot_samples
+
+        table = pd.read_csv(tracks)
+        show = np.arange(min(n, 6))
+        past = np.stack([_last_points(table, result.agent_ids[i], 8) for i in show])
+        plot_samples(past, None, result.futures[show], plot, f"{k} sampled futures per agent (dots: goals)",
+                     [f"agent {result.agent_ids[i]}" for i in show])
+    return out
+
+
+def _last_points(table, agent, n: int) -> np.ndarray:
+    g = table[table["agent"] == agent].sort_values("frame")
+    xy = g[["x", "y"]].to_numpy(dtype=float)[-n:]
+    return np.concatenate([np.repeat(xy[:1], n - len(xy), 0), xy]) if len(xy) < n else xy

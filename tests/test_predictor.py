@@ -88,3 +88,24 @@ def test_online_predictor_follows_and_drops_agents(run):
     assert out.futures.shape == (1, 4, 12, 2)
     with pytest.raises(ValueError, match="not after its last detection"):
         online.update(0.0, {"walker": (0.0, 0.0)})
+
+
+def test_cli_predict_csv_npz_and_plot(run, tmp_path, capsys):
+    from bitrap.cli import main
+
+    rng = np.random.default_rng(0)
+    rows = [(f, a, 0.5 * f + a, 0.1 * f * a + rng.normal(0, 0.01)) for a in range(5) for f in range(10)]
+    csv = tmp_path / "tracks.csv"
+    pd.DataFrame(rows, columns=["frame", "agent", "x", "y"]).to_csv(csv, index=False)
+    out = tmp_path / "preds.csv"
+    assert main(["predict", "--model", str(run), "--tracks", str(csv), "--fps", "2.5", "--samples", "3",
+                 "--out", str(out), "--plot", str(tmp_path / "p.png")]) == 0
+    pred = pd.read_csv(out)
+    assert list(pred.columns) == ["frame", "agent", "sample", "x", "y"] and len(pred) == 5 * 3 * 12
+    assert pred["frame"].min() == 10 and pred["frame"].max() == 21  # continues after the last frame 9
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+    assert main(["predict", "--model", str(run), "--tracks", str(csv), "--out", str(tmp_path / "p.npz")]) == 0
+    z = np.load(tmp_path / "p.npz")
+    assert z["futures"].shape == (5, 20, 12, 2) and list(z["agent_ids"]) == ["0", "1", "2", "3", "4"]
+    assert main(["predict", "--model", str(run), "--tracks", str(csv), "--out", str(tmp_path / "p.txt")]) == 2
+    assert "expected a .csv or .npz" in capsys.readouterr().err
