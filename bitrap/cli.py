@@ -18,6 +18,7 @@ EXAMPLES = {
     "plot": "bitrap plot runs/np_hotel --split test --out plots/",
     "data": "bitrap data download eth-ucy --to data/",
     "predict": "bitrap predict --model runs/np_hotel --tracks tracks.csv --fps 2.5 --out preds.csv --plot preds.png",
+    "export": "bitrap export runs/np_hotel --onnx np_hotel.onnx",
     "navsim": "bitrap navsim runs/np_hotel --scene hotel --paths 100 --samples 2000 --repeats 5 --out navsim/",
 }
 
@@ -99,6 +100,11 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", required=True, help="preds.csv (frame, agent, sample, x, y) or preds.npz")
     pr.add_argument("--plot", help="also draw past, samples and goals to this PNG")
     pr.add_argument("--device", default="cpu")
+
+    ex = add("export", "export a run's model to ONNX (latent noise as explicit inputs)")
+    ex.add_argument("run_dir")
+    ex.add_argument("--onnx", required=True, help="output .onnx path")
+    ex.add_argument("--checkpoint", default="best", choices=["best", "last"])
 
     nv = add("navsim", "robot-navigation simulation: safest-path collision rate, ROC and P-R")
     nv.add_argument("run_dir")
@@ -205,6 +211,13 @@ def _predict(a) -> int:
     return 0
 
 
+def _export(a) -> int:
+    from bitrap.export import export_onnx
+
+    print(f"wrote {export_onnx(a.run_dir, a.onnx, a.checkpoint)}")
+    return 0
+
+
 def _navsim(a) -> int:
     from bitrap.navsim import run_navsim
 
@@ -233,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
         h.setLevel(logging.WARNING)
     a = _parser().parse_args(argv)
     handler = {"train": _train, "eval": _eval, "reproduce": _reproduce, "demo": _demo, "bench": _bench,
-               "plot": _plot, "data": _data, "navsim": _navsim, "predict": _predict}[a.verb]
+               "plot": _plot, "data": _data, "navsim": _navsim, "predict": _predict, "export": _export}[a.verb]
     from bitrap.config import ConfigError
     from bitrap.data.download import DownloadError
     from bitrap.data.eth_ucy import DataFormatError

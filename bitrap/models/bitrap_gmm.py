@@ -130,24 +130,31 @@ class BiTraPGMM(nn.Module):
         return F.log_softmax(logits.float().clamp(-clip, clip), dim=-1)
 
     # -- inference -----------------------------------------------------------------------------
-    def forward(self, x: Tensor, obs_len: Tensor, noise: Tensor | None = None, samples: int = 20,
-                generator: torch.Generator | None = None) -> Prediction:
-        """Sample ``samples`` futures per agent: z from the prior (independently per agent), then a
-        goal and per-step velocities, integrated. Uses ``generator`` (CPU) for every draw."""
+    def forward(self, x: Tensor, obs_len: Tensor, noise: tuple[Tensor, Tensor, Tensor] | None = None,
+                samples: int = 20, generator: torch.Generator | None = None) -> Prediction:
+        """Sample futures per agent: z from the prior (independently per agent), then a goal and
+        per-step velocities, integrated. ``noise`` = (u (B, K) uniform in [0, 1) for the component
+        by inverse CDF, goal eps (B, K, 2), velocity eps (B, K, T, 2)) standard normal; drawn here
+        from ``generator`` (CPU) when None."""
         h = self.encoder(x, obs_len)
-        b, k, dev = h.shape[0], samples, h.device
+        b, dev = h.shape[0], h.device
+        if noise is None:
+            k = samples
+            noise = (torch.rand(b, k, generator=generator), torch.randn(b, k, 2, generator=generator),
+                     torch.randn(b, k, self.horizon, 2, generator=generator))
+        u, eps_goal, eps_vel = (n.to(dev) for n in noise)
+        k = u.shape[1]
         log_pi = self._log_pi(self.prior(h), zclip(None, self.optim_defaults))  # (B, C)
-        comp = torch.multinomial(log_pi.exp().cpu(), k, replacement=True, generator=generator).to(dev)  # (B, K)
+        cdf = log_pi.exp().cumsum(-1)  # (B, C)
+        comp = (u[..., None] > cdf[:, None, :]).sum(-1).clamp(max=self.cfg.components - 1)  # (B, K)
         cond_c = self._cond(h)  # (B, C, H + C)
         goal_mu, goal_cov = G.split_params(self.goal_head(cond_c).float())
         fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, 5): once per agent
         rows = torch.arange(b, device=dev)[:, None]
-        eps_goal = torch.randn(b, k, 2, generator=generator).to(dev)
-        eps_vel = torch.randn(b * k, self.horizon, 2, generator=generator).to(dev)
         goal = G.sample(goal_mu[rows, comp], goal_cov[rows, comp], eps_goal)  # (B, K, 2)
         cond = cond_c[rows, comp].reshape(b * k, -1)
         _, _, vel = self._decode(cond, fwd[:, None].expand(b, k, -1, -1).reshape(b * k, self.horizon, 5),
-                                 goal.reshape(b * k, 2).to(h.dtype), 0.0, eps_vel)
+                                 goal.reshape(b * k, 2).to(h.dtype), 0.0, eps_vel.reshape(b * k, self.horizon, 2))
         traj = self.dt * vel.view(b, k, self.horizon, 2).cumsum(2)
         return Prediction(goal=goal, traj=traj)
 

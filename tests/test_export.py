@@ -1,0 +1,29 @@
+import numpy as np
+import pytest
+import torch
+
+from bitrap.checkpoint import load_model
+from bitrap.cli import main
+from bitrap.config import load_config
+from bitrap.export import _Exported, example_inputs
+from bitrap.train import fit
+
+ort = pytest.importorskip("onnxruntime", reason="onnxruntime is in the test extras: pip install -e '.[test]'")
+
+
+@pytest.mark.parametrize("variant", ["bitrap_np", "bitrap_gmm", "bitrap_d"])
+def test_onnx_runtime_matches_pytorch(tmp_path, tiny_overrides, variant):
+    run = tmp_path / variant
+    fit(load_config(None, [*tiny_overrides, f"model.variant={variant}", "model.components=3", "optim.epochs=1"]),
+        run, progress=False)
+    onnx_path = tmp_path / "m.onnx"
+    assert main(["export", str(run), "--onnx", str(onnx_path)]) == 0
+    model, _, _ = load_model(run)
+    sess = ort.InferenceSession(str(onnx_path))
+    for batch, samples, seed in ((3, 7, 1), (1, 20, 2)):  # other sizes than the export example
+        names, inputs = example_inputs(model, batch=batch, samples=samples, seed=seed)
+        with torch.no_grad():
+            goal, traj = _Exported(model)(*inputs)
+        og, ot = sess.run(None, {n: a.numpy() for n, a in zip(names, inputs)})
+        np.testing.assert_allclose(ot, traj.numpy(), atol=1e-4)
+        np.testing.assert_allclose(og, goal.numpy(), atol=1e-4)
