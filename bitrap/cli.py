@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -144,7 +145,8 @@ def _train(a) -> int:
         print(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
         return 0
     res = fit(cfg, a.out, resume=a.resume, progress=not a.no_progress)
-    print(f"best epoch {res.best_epoch}: val {json.dumps(res.best_val)}; {res.seconds:.0f} s; run in {res.run_dir}")
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(f"best epoch {res.best_epoch}: val {json.dumps(res.best_val)}; {res.seconds:.0f} s; run in {res.run_dir}")
     return 0
 
 

@@ -89,7 +89,7 @@ def fit(cfg: Config, run_dir: str | os.PathLike, resume: bool = False, progress:
         raise FileExistsError(f"{run_dir}: holds a run already; pass --resume to continue it or pick "
                               "another --out")
     run_dir.mkdir(parents=True, exist_ok=True)
-    handler = _setup_logging(run_dir)
+    handler = _setup_logging(run_dir) if _distributed()[0] == 0 else logging.NullHandler()
     try:
         return _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val)
     finally:
@@ -97,11 +97,53 @@ def fit(cfg: Config, run_dir: str | os.PathLike, resume: bool = False, progress:
         handler.close()
 
 
+def _distributed() -> tuple[int, int, int]:
+    """(rank, world size, local rank) from torchrun's environment; (0, 1, 0) without it."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, 0
+    return int(os.environ["RANK"]), world, int(os.environ.get("LOCAL_RANK", "0"))
+
+
+class _LossModule(torch.nn.Module):
+    """Routes model.loss through forward, so DistributedDataParallel sees the call."""
+
+    def __init__(self, model: torch.nn.Module):
+        super().__init__()
+        self.model = model
+
+    def forward(self, batch, step: int, optim) -> dict:
+        return self.model.loss(batch, step, optim)
+
+
+def _rank_checksums(model: torch.nn.Module, world: int) -> list[list[float]]:
+    """Per-rank fingerprints of the weights (sum and sum of squares per tensor), gathered everywhere."""
+    import torch.distributed as dist
+
+    mine = torch.tensor([[float(p.detach().double().sum()), float(p.detach().double().pow(2).sum())]
+                         for p in model.parameters()],
+                        dtype=torch.float64)
+    every = [torch.zeros_like(mine) for _ in range(world)]
+    dist.all_gather(every, mine)
+    return [e.flatten().tolist() for e in every]
+
+
 def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
     t_start = time.perf_counter()
     if cfg.run.threads > 0:
         torch.set_num_threads(cfg.run.threads)
+    rank, world, local_rank = _distributed()
     device = resolve_device(cfg.run.device)
+    if world > 1:
+        import torch.distributed as dist
+
+        if device.type == "cuda":
+            device = torch.device("cuda", local_rank)
+        if not dist.is_initialized():
+            dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        if cfg.optim.batch_size % world:
+            raise ConfigError(f"optim.batch_size={cfg.optim.batch_size} is not divisible by {world} processes")
+        progress = progress and rank == 0
     torch.manual_seed(cfg.run.seed)
     train = train if train is not None else load_split(cfg.data, "train", cfg.run.seed)
     val = val if val is not None else load_split(cfg.data, "val", cfg.run.seed)
@@ -109,6 +151,11 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
         raise ValueError(f"empty split: {len(train)} training and {len(val)} validation windows")
     model = build_model(cfg.model, cfg.data.t_fut, dt=train.dt).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr)
+    loss_fn = _LossModule(model)
+    if world > 1:  # same start weights on every rank, then gradients averaged every step
+        from torch.nn.parallel import DistributedDataParallel
+
+        loss_fn = DistributedDataParallel(loss_fn, device_ids=[local_rank] if device.type == "cuda" else None)
     start_epoch, step, best_val, best_epoch = 0, 0, math.inf, -1
     if resume and (ckpt_dir / "last.json").exists():
         weights = resolve_checkpoint(run_dir, "last")
@@ -127,7 +174,8 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
         log.info("resumed from %s at epoch %d, step %d", weights, start_epoch, step)
     elif resume:
         log.info("--resume given but %s has no checkpoint: starting from scratch", run_dir)
-    save_config(cfg, run_dir / "config.yaml")
+    if rank == 0:
+        save_config(cfg, run_dir / "config.yaml")
     log.info("config: %s", json.dumps(cfg.to_dict()))
     log.info("data: %d training windows, %d validation windows; %d parameters; device %s", len(train),
              len(val), sum(p.numel() for p in model.parameters()), device)
@@ -136,23 +184,25 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
     epoch = start_epoch - 1
     for epoch in range(start_epoch, cfg.optim.epochs):
         model.train()
-        gen = torch.Generator().manual_seed(cfg.run.seed * 100_003 + epoch)
-        torch.manual_seed(cfg.run.seed * 100_003 + epoch)
+        gen = torch.Generator().manual_seed(cfg.run.seed * 100_003 + epoch)  # same on every rank
+        torch.manual_seed(cfg.run.seed * 100_003 + epoch + 7919 * rank)  # latent noise, dropout: per rank
         order = torch.randperm(len(train), generator=gen).numpy()
         sums: dict[str, float] = {}
         t0 = time.perf_counter()
         bar = tqdm(range(n_batches), desc=f"epoch {epoch + 1}/{cfg.optim.epochs}", unit="it",
                    disable=not progress, leave=False)
         for i in bar:
-            batch = train.batch(np.sort(order[i * cfg.optim.batch_size:(i + 1) * cfg.optim.batch_size]),
-                                device)
+            # The global batch, then this rank's share of it (the whole batch without torchrun).
+            idx = np.sort(order[i * cfg.optim.batch_size:(i + 1) * cfg.optim.batch_size])
+            k = torch.randint(ROTATION_ANGLES, (len(idx),), generator=gen)
+            idx, k = idx[rank::world], k[rank::world]
+            batch = train.batch(idx, device)
             if cfg.data.rotate:
-                k = torch.randint(ROTATION_ANGLES, (len(batch),), generator=gen)
                 batch = batch.rotated((k * (2 * math.pi / ROTATION_ANGLES)).to(device))
             for g in optimizer.param_groups:  # exponential decay per iteration
                 g["lr"] = cfg.optim.lr * cfg.optim.lr_decay ** step
             with autocast(device, cfg.run.precision):
-                losses = model.loss(batch, step, cfg.optim)
+                losses = loss_fn(batch, step, cfg.optim)
             optimizer.zero_grad(set_to_none=True)
             losses["loss"].backward()
             torch.nn.utils.clip_grad_value_(model.parameters(), cfg.optim.grad_clip)
@@ -177,13 +227,23 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
         score = val_metrics[cfg.run.select_metric]
         meta = {"epoch": epoch, "step": step, "val": val_metrics, "git_commit": commit, "seed": cfg.run.seed,
                 "dt": train.dt}
-        if score < best_val:
+        if world > 1:
+            meta["world_size"] = world
+            meta["rank_checksums"] = _rank_checksums(model, world)
+        improved = score < best_val
+        if improved:
             best_val, best_epoch = score, epoch
-            save_checkpoint(ckpt_dir, "best", model, cfg, {**meta, "selected_on": f"val_{cfg.run.select_metric}"})
-        save_checkpoint(ckpt_dir, "last", model, cfg, {**meta, "best_val": best_val, "best_epoch": best_epoch},
-                        optimizer)
-        with open(run_dir / "metrics.jsonl", "a") as f:
-            f.write(json.dumps(record) + "\n")
+        if rank == 0:  # every rank holds the same weights; one writes
+            if improved:
+                save_checkpoint(ckpt_dir, "best", model, cfg, {**meta, "selected_on": f"val_{cfg.run.select_metric}"})
+            save_checkpoint(ckpt_dir, "last", model, cfg, {**meta, "best_val": best_val, "best_epoch": best_epoch},
+                            optimizer)
+            with open(run_dir / "metrics.jsonl", "a") as f:
+                f.write(json.dumps(record) + "\n")
+        if world > 1:
+            import torch.distributed as dist
+
+            dist.barrier()
         log.info("epoch %d: train loss %.4f, val ADE %.4f FDE %.4f (best epoch %d), %.0f ms/step", epoch,
                  record["train_loss"], val_metrics["ade"], val_metrics["fde"], best_epoch, record["ms_per_step"])
         if progress:
@@ -193,5 +253,9 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
         if cfg.run.max_steps and step >= cfg.run.max_steps:
             break
     best_meta = read_meta(resolve_checkpoint(run_dir, "best")) if best_epoch >= 0 else {}
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.destroy_process_group()
     return RunResult(run_dir, best_epoch, best_meta.get("val", {}), epoch + 1 - start_epoch,
                      time.perf_counter() - t_start)
