@@ -3,25 +3,14 @@
     python benchmarks/compile_inference.py > benchmarks/compile_inference.txt
 """
 
-import statistics
 import sys
 import time
 
 import torch
 
+from bitrap.bench import _median_ms as median_ms
 from bitrap.config import Config
 from bitrap.models import build_model
-
-
-def median_ms(fn, n):
-    for _ in range(3):
-        fn()
-    ts = []
-    for _ in range(n):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return 1000 * statistics.median(ts)
 
 
 def compare(model, agents: int, samples: int, precision: str) -> str:
