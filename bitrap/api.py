@@ -20,6 +20,38 @@ from bitrap.train import fit
 __all__ = ["Config", "evaluate_run", "fit", "load_config", "load_model", "plot_run", "sample_futures"]
 
 
+def data_stats(name: str, data_root: str | None = None, protocol: str = "honest") -> list[str]:
+    """Markdown table rows of window counts per split (ETH-UCY per scene; JAAD/PIE with tracks)."""
+    from bitrap.data.eth_ucy import SCENES
+    from bitrap.data.eth_ucy import data_root as resolve_root
+
+    root = resolve_root(data_root)
+    if name == "eth-ucy":
+        from bitrap.config import DataConfig
+
+        rows = ["| scene | train windows (>= 2 observed) | val windows | test windows |", "|---|---|---|---|"]
+        for scene in SCENES:
+            cfg = DataConfig(root=str(root), scene=scene, protocol=protocol)
+            n = [len(load_split(cfg, split)) for split in ("train", "val", "test")]
+            rows.append(f"| {scene} | {n[0]} | {n[1]} | {n[2]} |")
+        return rows
+    if name in ("jaad", "pie"):
+        from bitrap.data.jaad import load_jaad
+        from bitrap.data.pie import load_pie
+
+        load = load_jaad if name == "jaad" else load_pie
+        rows = [f"| {name} split | videos | tracks kept (>= 61 boxes) | windows (15 + 45, stride 7) | "
+                "windows spanning a frame hole |", "|---|---|---|---|---|"]
+        for split in ("train", "val", "test"):
+            w = load(root / name, split)
+            m = w.meta
+            videos = m.get("videos_present", m.get("videos"))
+            rows.append(f"| {split} | {len(videos) if isinstance(videos, list) else videos} | {m.get('tracks_kept')} | "
+                        f"{len(w)} | {m.get('windows_spanning_holes')} |")
+        return rows
+    raise ValueError(f"data set {name!r}: expected eth-ucy, jaad or pie")
+
+
 def plot_run(run_dir: str | os.PathLike, split: str = "test", out: str | os.PathLike = "plots",
              agents: int = 6, samples: int = 20, seed: int = 0, data_root: str | None = None) -> list[Path]:
     """PNG of past, ground truth and ``samples`` futures for ``agents`` windows spread over the split."""

@@ -124,6 +124,10 @@ def _parser() -> argparse.ArgumentParser:
     dl.add_argument("name", choices=["eth-ucy"])
     dl.add_argument("--to", required=True, help="destination folder")
     dl.add_argument("--url", help="base URL (default: the pinned Trajectron++ commit on GitHub)")
+    st = dsub.add_parser("stats", help="window and track counts per split (the protocol's windows)")
+    st.add_argument("name", choices=["eth-ucy", "jaad", "pie"])
+    st.add_argument("--data-root", help="folder holding eth_ucy/, jaad/, pie/ (default: $BITRAP_DATA)")
+    st.add_argument("--protocol", default="honest", choices=["honest", "legacy"])
     return p
 
 
@@ -235,6 +239,12 @@ def _navsim(a) -> int:
 
 
 def _data(a) -> int:
+    if a.data_verb == "stats":
+        from bitrap.api import data_stats
+
+        for line in data_stats(a.name, a.data_root, a.protocol):
+            print(line)
+        return 0
     from bitrap.data.download import download_dataset
 
     files = download_dataset(a.name, Path(a.to), base_url=a.url)
