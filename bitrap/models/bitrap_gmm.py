@@ -86,7 +86,7 @@ class BiTraPGMM(nn.Module):
         eye = torch.eye(c, device=h.device, dtype=h.dtype)[None].expand(b, c, c)
         return torch.cat([h[:, None].expand(b, c, -1), eye], dim=-1)
 
-    def _decode(self, cond: Tensor, fwd_rows: Tensor, first: Tensor, dt: float,
+    def _decode(self, cond: Tensor, fwd_rows: Tensor, first: Tensor,
                 eps: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
         """Backward rollout with sampled (or mean, if eps is None) velocity feedback.
 
@@ -120,7 +120,7 @@ class BiTraPGMM(nn.Module):
         flat = cond.reshape(b * c, -1)
         fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, 5): once per agent
         fwd_rows = fwd[:, None].expand(b, c, -1, -1).reshape(b * c, self.horizon, -1)
-        vel_mu, vel_cov, _ = self._decode(flat, fwd_rows, first.reshape(b * c, 2).to(h.dtype), dt, eps)
+        vel_mu, vel_cov, _ = self._decode(flat, fwd_rows, first.reshape(b * c, 2).to(h.dtype), eps)
         vel_mu = vel_mu.view(b, c, self.horizon, 2)
         vel_cov = vel_cov.view(b, c, self.horizon, 2, 2)
         return Mixture(log_pi, goal_mu, goal_cov, vel_mu, vel_cov,
@@ -154,7 +154,7 @@ class BiTraPGMM(nn.Module):
         goal = G.sample(goal_mu[rows, comp], goal_cov[rows, comp], eps_goal)  # (B, K, 2)
         cond = cond_c[rows, comp].reshape(b * k, -1)
         _, _, vel = self._decode(cond, fwd[:, None].expand(b, k, -1, -1).reshape(b * k, self.horizon, 5),
-                                 goal.reshape(b * k, 2).to(h.dtype), 0.0, eps_vel.reshape(b * k, self.horizon, 2))
+                                 goal.reshape(b * k, 2).to(h.dtype), eps_vel.reshape(b * k, self.horizon, 2))
         traj = self.dt * vel.view(b, k, self.horizon, 2).cumsum(2)
         return Prediction(goal=goal, traj=traj)
 
