@@ -22,7 +22,7 @@ class ConfigError(ValueError):
 
 @dataclass
 class DataConfig:
-    source: str = "eth_ucy"  # eth_ucy | simulator
+    source: str = "eth_ucy"  # eth_ucy | simulator | jaad | pie
     root: str | None = None  # data root (folder holding eth_ucy/); None -> $BITRAP_DATA
     scene: str = "eth"  # ETH-UCY held-out test scene: eth | hotel | univ | zara1 | zara2
     protocol: str = "honest"  # honest (backward differences) | legacy (Trajectron++ central differences)
@@ -102,8 +102,10 @@ class Config:
 
     def validate(self) -> None:
         checks = [
-            (self.data.source in ("eth_ucy", "simulator", "csv"), "data.source", self.data.source,
-             "eth_ucy | simulator | csv"),
+            (self.data.source in ("eth_ucy", "simulator", "jaad", "pie"), "data.source", self.data.source,
+             "eth_ucy | simulator | jaad | pie"),
+            (not (self.data.rotate and self.data.source in ("jaad", "pie")), "data.rotate", self.data.rotate,
+             "false for first-person boxes (rotation is a bird's-eye augmentation)"),
             (self.data.protocol in ("honest", "legacy"), "data.protocol", self.data.protocol,
              "honest | legacy"),
             (1 <= self.data.min_history <= self.data.t_obs, "data.min_history", self.data.min_history,

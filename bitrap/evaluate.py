@@ -14,10 +14,10 @@ import torch
 
 from bitrap.checkpoint import load_model
 from bitrap.config import Config
-from bitrap.data import TrajWindows, load_split
+from bitrap.data import BoxWindows, TrajWindows, load_split
 from bitrap.device import autocast, resolve_device
 from bitrap.kde import kde_nll_per_agent
-from bitrap.metrics import ade_fde, constant_velocity
+from bitrap.metrics import ade_fde, box_errors, constant_velocity
 from bitrap.models import BiTraP, BiTraPGMM
 
 
@@ -41,7 +41,7 @@ def iter_samples(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: int =
         b = windows.batch(sl, device)
         with autocast(device, precision):
             pred = model(b.x, b.obs_len, samples=samples, generator=gen)
-        yield sl, (pred.traj.float() + b.last_pos[:, None, None]).cpu().numpy()
+        yield sl, windows.to_world((pred.traj.float() + b.last_pos[:, None, None]).cpu().numpy())
 
 
 def sample_futures(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: int = 20, seed: int = 0,
@@ -107,6 +107,9 @@ def evaluate_run(run_dir: str | os.PathLike, split: str = "test", samples: int =
         "constant_velocity": ade_fde(constant_velocity(windows.obs, windows.t_fut), windows.fut),
         "protocol": protocol_record(cfg, meta, checkpoint, windows),
     }
+    if isinstance(windows, BoxWindows):  # first-person boxes: squared-pixel metrics as the paper
+        result["box"] = box_errors(pred, windows.fut)
+        result["constant_velocity"]["box"] = box_errors(constant_velocity(windows.obs, windows.t_fut), windows.fut)
     if isinstance(model, BiTraPGMM):
         result.update({f"{k}_ml": v for k, v in ade_fde(most_likely_paths(model, windows, dev), windows.fut).items()})
     if nll:
@@ -130,19 +133,24 @@ def most_likely_paths(model: BiTraPGMM, windows: TrajWindows, device: torch.devi
     return np.concatenate(out)
 
 
-def protocol_record(cfg: Config, meta: dict, checkpoint: str, windows: TrajWindows) -> dict:
+def protocol_record(cfg: Config, meta: dict, checkpoint: str, windows: TrajWindows | BoxWindows) -> dict:
     """What a reader needs to know to trust a number: features, history rule, data, checkpoint."""
     why = {"best": f"lowest validation {cfg.run.select_metric.upper()} over epochs "
                    f"(epoch {meta.get('epoch')}, val {meta.get('val', {})})",
            "last": f"last epoch ({meta.get('epoch')})"}.get(checkpoint, checkpoint)
+    if isinstance(windows, BoxWindows):
+        features = "boxes as centre/size divided by the image size (1920 x 1080); outputs back to pixels"
+        history = (f"{cfg.data.t_obs} observed + {cfg.data.t_fut} future frames, windows "
+                   f"{windows.meta.get('stride')} frames apart, tracks >= {windows.meta.get('min_track')} boxes")
+    else:
+        features = ("position (relative to last observed /3), velocity /2, acceleration /1; "
+                    + ("backward differences over observed steps only" if cfg.data.protocol == "honest"
+                       else "central differences over the whole track (LEAKS future positions)"))
+        history = (f"train: >= {cfg.data.min_history} observed steps (left-padded); "
+                   f"eval: full {cfg.data.t_obs} observed + {cfg.data.t_fut} future steps, stride 1")
     return {
         "source": cfg.data.source, "scene": cfg.data.scene if cfg.data.source == "eth_ucy" else None,
-        "feature_mode": cfg.data.protocol,
-        "features": "position (relative to last observed /3), velocity /2, acceleration /1; "
-                    + ("backward differences over observed steps only" if cfg.data.protocol == "honest"
-                       else "central differences over the whole track (LEAKS future positions)"),
-        "history_rule": f"train: >= {cfg.data.min_history} observed steps (left-padded); "
-                        f"eval: full {cfg.data.t_obs} observed + {cfg.data.t_fut} future steps, stride 1",
+        "feature_mode": cfg.data.protocol, "features": features, "history_rule": history,
         "data_root": windows.meta.get("root"), "files": windows.meta.get("files"),
         "model": cfg.model.variant, "train_seed": cfg.run.seed, "checkpoint": checkpoint,
         "checkpoint_epoch": meta.get("epoch"), "checkpoint_step": meta.get("step"), "checkpoint_why": why,
@@ -151,11 +159,15 @@ def protocol_record(cfg: Config, meta: dict, checkpoint: str, windows: TrajWindo
 
 
 def save_samples_npz(path: Path, windows: TrajWindows, pred: np.ndarray) -> None:
-    """obs (N, T_obs, 2), gt (N, T, 2), pred (N, K, T, 2) world frame, plus file, agent_id, frame."""
+    """obs (N, T_obs, D), gt (N, T, D), pred (N, K, T, D) world frame (metres, or pixel boxes
+    x1, y1, x2, y2), plus per window file (video), agent_id (pedestrian id) and last observed frame."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp.npz")
-    arrays = dict(obs=windows.obs, gt=windows.fut, pred=pred.astype(np.float32),
-                  file=windows.file.astype(str), agent_id=windows.agent_id, frame=windows.frame)
+    if isinstance(windows, BoxWindows):
+        ids = dict(file=windows.video.astype(str), agent_id=windows.ped_id.astype(str), frame=windows.frame)
+    else:
+        ids = dict(file=windows.file.astype(str), agent_id=windows.agent_id, frame=windows.frame)
+    arrays = dict(obs=windows.obs, gt=windows.fut, pred=pred.astype(np.float32), **ids)
     # Written as the .npz zip by hand: np.savez's own first parameter is named 'file', like our field.
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         for key, value in arrays.items():

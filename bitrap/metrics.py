@@ -38,3 +38,21 @@ def constant_velocity(obs: np.ndarray, t_fut: int) -> np.ndarray:
     step = obs[:, -1] - obs[:, -2]
     k = np.arange(1, t_fut + 1, dtype=obs.dtype)[None, :, None]
     return (obs[:, -1][:, None] + k * step[:, None])[:, None]
+
+
+def box_errors(pred: np.ndarray, gt: np.ndarray, horizons: tuple[int, ...] = (15, 30, 45)) -> dict[str, float]:
+    """First-person box metrics in squared pixels (../shared/PROTOCOLS.md "Metrics", JAAD).
+
+    pred (N, K, T, 4), gt (N, T, 4) boxes x1, y1, x2, y2. Per window: squared error averaged over
+    the first h frames and the 4 coordinates (``mse_<h>``), over all frames of the box centres
+    (``cmse``), and of the centre at the last frame (``cfmse``); each the minimum over the K samples,
+    then the mean over windows.
+    """
+    _check(pred, gt)
+    se = (pred - gt[:, None]) ** 2  # (N, K, T, 4)
+    out = {f"mse_{h}": float(se[:, :, :h].mean((2, 3)).min(1).mean()) for h in horizons}
+    centre = lambda b: (b[..., :2] + b[..., 2:]) / 2  # noqa: E731
+    ce = (centre(pred) - centre(gt)[:, None]) ** 2  # (N, K, T, 2)
+    out["cmse"] = float(ce.mean((2, 3)).min(1).mean())
+    out["cfmse"] = float(ce[:, :, -1].mean(-1).min(1).mean())
+    return out

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from bitrap.config import DataConfig
 from bitrap.data.batch import TrajBatch, TrajWindows
+from bitrap.data.boxes import BoxWindows
 
 
-def load_split(cfg: DataConfig, split: str, seed: int = 0) -> TrajWindows:
+def load_split(cfg: DataConfig, split: str, seed: int = 0) -> TrajWindows | BoxWindows:
     """Windows of ``split`` for the source named by ``cfg.source``.
 
     Training windows may have partial histories (``cfg.min_history``); validation and test
@@ -20,11 +21,22 @@ def load_split(cfg: DataConfig, split: str, seed: int = 0) -> TrajWindows:
         if (root / "eth_ucy").is_dir():
             root = root / "eth_ucy"
         return load_eth_ucy(root, cfg.scene, split, cfg.protocol, min_history, cfg.t_obs, cfg.t_fut)
+    if cfg.source in ("jaad", "pie"):
+        from bitrap.data.eth_ucy import data_root
+
+        root = data_root(cfg.root)
+        if (root / cfg.source).is_dir():
+            root = root / cfg.source
+        if cfg.source == "jaad":
+            from bitrap.data.jaad import load_jaad as load
+        else:
+            from bitrap.data.pie import load_pie as load
+        return load(root, split, t_obs=cfg.t_obs, t_fut=cfg.t_fut)
     if cfg.source == "simulator":
         from bitrap.data.simulator import simulate_windows
 
         return simulate_windows(split, cfg.sim_agents, seed, cfg.protocol, min_history, cfg.t_obs, cfg.t_fut)
-    raise ValueError(f"data.source={cfg.source!r}: expected eth_ucy | simulator")
+    raise ValueError(f"data.source={cfg.source!r}: expected eth_ucy | simulator | jaad | pie")
 
 
-__all__ = ["TrajBatch", "TrajWindows", "load_split"]
+__all__ = ["BoxWindows", "TrajBatch", "TrajWindows", "load_split"]

@@ -63,6 +63,11 @@ class TrajWindows:
         """Only the windows whose whole observation window is valid."""
         return self.subset(self.obs_len == self.t_obs)
 
+    @staticmethod
+    def to_world(positions: np.ndarray) -> np.ndarray:
+        """Model-unit positions -> world frame (identity: bird's-eye models work in metres)."""
+        return positions
+
     def batch(self, index: np.ndarray | slice, device: torch.device | str = "cpu") -> TrajBatch:
         """Model-ready tensors for the windows at ``index``."""
         feat, obs_len = self.feat[index], self.obs_len[index]

@@ -97,6 +97,50 @@ class BoxWindows:
                           video=self.video[index], ped_id=self.ped_id[index], frame=self.frame[index],
                           fps=self.fps, meta=dict(self.meta))
 
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.fps
+
+    @property
+    def obs_len(self) -> np.ndarray:
+        return np.full(len(self), self.t_obs, dtype=np.int64)  # every window has its full history
+
+    def batch(self, index: np.ndarray | slice, device="cpu"):
+        """Model-ready tensors: x (B, T_obs, 4) boxes as centre/size divided by the image size
+        (PROTOCOLS: the NP configuration's [0, 1] normalisation), y (B, T_fut, 4) the future in the
+        same unit relative to the last observed box, last_pos (B, 4) that box."""
+        import torch
+
+        from bitrap.data.batch import TrajBatch
+
+        obs, fut = normalise_boxes(self.obs[index]), normalise_boxes(self.fut[index])
+        last = obs[:, -1]
+        return TrajBatch(x=torch.from_numpy(obs).to(device), y=torch.from_numpy(fut - last[:, None]).to(device),
+                         obs_len=torch.full((len(obs),), obs.shape[1], dtype=torch.long, device=device),
+                         last_pos=torch.from_numpy(last).to(device), dt=self.dt)
+
+    @staticmethod
+    def to_world(normalised: np.ndarray) -> np.ndarray:
+        """Model-unit boxes (..., 4) centre/size / image size -> pixel boxes x1, y1, x2, y2."""
+        return denormalise_boxes(normalised)
+
+
+_SCALE = np.array([IMAGE_SIZE[0], IMAGE_SIZE[1], IMAGE_SIZE[0], IMAGE_SIZE[1]], dtype=np.float64)
+
+
+def normalise_boxes(boxes: np.ndarray) -> np.ndarray:
+    """Pixel boxes x1, y1, x2, y2 (..., 4) -> centre x, centre y, width, height / image size, float32."""
+    b = np.asarray(boxes, dtype=np.float64)
+    cxcywh = np.concatenate([(b[..., :2] + b[..., 2:]) / 2, b[..., 2:] - b[..., :2]], -1)
+    return (cxcywh / _SCALE).astype(np.float32)
+
+
+def denormalise_boxes(normalised: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`normalise_boxes`: (..., 4) -> pixel x1, y1, x2, y2 (float32)."""
+    c = np.asarray(normalised, dtype=np.float64) * _SCALE
+    half = c[..., 2:] / 2
+    return np.concatenate([c[..., :2] - half, c[..., :2] + half], -1).astype(np.float32)
+
 
 def make_box_windows(tracks: list[BoxTrack], t_obs: int = T_OBS, t_fut: int = T_FUT, stride: int = STRIDE,
                      min_track: int = MIN_TRACK, fps: float = FPS) -> BoxWindows:

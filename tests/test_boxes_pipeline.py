@@ -1,0 +1,72 @@
+"""First-person boxes through the same training and evaluation code as bird's-eye tracks."""
+
+import zipfile
+
+import numpy as np
+import pytest
+
+from bitrap.config import ConfigError, load_config
+from bitrap.data.boxes import BoxWindows, denormalise_boxes, normalise_boxes
+from bitrap.evaluate import evaluate_run
+from bitrap.metrics import box_errors
+from bitrap.train import fit
+
+
+def test_normalise_round_trip_and_batch():
+    boxes = np.array([[[100.0, 200.0, 140.0, 300.0]]])
+    n = normalise_boxes(boxes)
+    np.testing.assert_allclose(n[0, 0], [120 / 1920, 250 / 1080, 40 / 1920, 100 / 1080], rtol=1e-6)
+    np.testing.assert_allclose(denormalise_boxes(n), boxes, atol=1e-3)
+
+
+def test_box_errors_known_answer():
+    gt = np.zeros((1, 45, 4))
+    pred = np.zeros((1, 2, 45, 4))
+    pred[0, 0, :, :] = 2.0  # every coordinate off by 2 px: squared error 4
+    pred[0, 1, 30:, 0] = 4.0  # exact for 30 frames, then x1 off by 4 px (16 / 4 coords = 4)
+    m = box_errors(pred, gt)
+    assert m["mse_15"] == 0.0 and m["mse_30"] == 0.0  # sample 1 wins early ...
+    assert m["mse_45"] == pytest.approx(min(4.0, 4.0 * 15 / 45))  # ... and overall
+    # centres: sample 0 off by (2, 2) -> 4 per coord; sample 1 centre x off by 2 after frame 30 -> 4 * 15/45 / 2
+    assert m["cmse"] == pytest.approx(min(4.0, 4.0 * 15 / 45 / 2))
+    assert m["cfmse"] == pytest.approx(min(4.0, 4.0 / 2))
+
+
+def _fake_jaad(tmp_path):
+    """Three videos of pedestrians whose boxes move at constant speed (CV is exact on them)."""
+    root = tmp_path / "jaad"
+    (root / "split_ids" / "default").mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    with zipfile.ZipFile(root / "annotations.zip", "w") as zf:
+        for v in range(3):
+            tracks = []
+            for p in range(4):
+                x, y, vx, vy = rng.uniform(200, 1500), rng.uniform(300, 700), rng.normal(0, 3), rng.normal(0, 1)
+                boxes = "".join(
+                    f'<box frame="{f}" keyframe="1" occluded="0" outside="0" xtl="{x + vx * f:.3f}" '
+                    f'ytl="{y + vy * f:.3f}" xbr="{x + vx * f + 50:.3f}" ybr="{y + vy * f + 120:.3f}">'
+                    f'<attribute name="id">0_{v}_{p}</attribute><attribute name="occlusion">none</attribute></box>'
+                    for f in range(80))
+                tracks.append(f'<track label="ped">{boxes}</track>')
+            meta = ("<meta><task><name>x</name><original_size><width>1920</width><height>1080</height>"
+                    "</original_size></task></meta>")
+            zf.writestr(f"annotations/video_000{v}.xml", f"<annotations>{meta}{''.join(tracks)}</annotations>")
+    for split, v in (("train", 0), ("val", 1), ("test", 2)):
+        (root / "split_ids" / "default" / f"{split}.txt").write_text(f"video_000{v}\n")
+    return tmp_path
+
+
+def test_jaad_config_trains_and_reports_box_metrics(tmp_path):
+    data = _fake_jaad(tmp_path)
+    small = ["model.hidden=32", "model.latent=8", "model.mlp=[32,16]", "model.future_hidden=8",
+             "model.decoder_input=16", "model.k_train=4", "optim.batch_size=8", "optim.epochs=1",
+             "run.eval_samples=4", f"data.root={data}"]
+    cfg = load_config("configs/jaad/bitrap_np.yaml", small)
+    fit(cfg, tmp_path / "run", progress=False)
+    rep = evaluate_run(tmp_path / "run", "test", samples=4, progress=False)
+    assert set(rep["box"]) == {"mse_15", "mse_30", "mse_45", "cmse", "cfmse"}
+    assert rep["constant_velocity"]["box"]["mse_45"] < 1e-3  # exact on constant-speed boxes
+    assert rep["n_agents"] == 4 * 3  # 80 boxes: windows at 0, 7, 14
+    with pytest.raises(ConfigError, match="data.rotate"):
+        load_config("configs/jaad/bitrap_np.yaml", ["data.rotate=true"])
+    assert isinstance(BoxWindows.to_world(np.zeros((1, 4))), np.ndarray)
