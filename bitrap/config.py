@@ -35,7 +35,7 @@ class DataConfig:
 
 @dataclass
 class ModelConfig:
-    variant: str = "bitrap_np"  # bitrap_np | bitrap_gmm | bitrap_d | trap_np
+    variant: str = "bitrap_np"  # bitrap_np | bitrap_gmm | bitrap_d | trap_np | lstm (baseline)
     input_dim: int = 6  # position, velocity, acceleration
     output_dim: int = 2
     hidden: int = 256  # encoder and decoder GRU width
@@ -110,8 +110,8 @@ class Config:
              "honest | legacy"),
             (1 <= self.data.min_history <= self.data.t_obs, "data.min_history", self.data.min_history,
              f"1..{self.data.t_obs}"),
-            (self.model.variant in ("bitrap_np", "bitrap_gmm", "bitrap_d", "trap_np"), "model.variant",
-             self.model.variant, "bitrap_np | bitrap_gmm | bitrap_d | trap_np"),
+            (self.model.variant in ("bitrap_np", "bitrap_gmm", "bitrap_d", "trap_np", "lstm"), "model.variant",
+             self.model.variant, "bitrap_np | bitrap_gmm | bitrap_d | trap_np | lstm"),
             (self.model.best_of_many in ("goal", "separate"), "model.best_of_many",
              self.model.best_of_many, "goal | separate"),
             (self.run.precision in ("fp32", "bf16"), "run.precision", self.run.precision, "fp32 | bf16"),

@@ -17,7 +17,7 @@ from bitrap.config import Config
 from bitrap.data import BoxWindows, TrajWindows, load_split
 from bitrap.device import autocast, resolve_device
 from bitrap.kde import kde_nll_per_agent
-from bitrap.metrics import ade_fde, box_errors, constant_velocity
+from bitrap.metrics import ade_fde, box_errors, constant_velocity, kalman_constant_velocity
 from bitrap.models import BiTraP, BiTraPGMM
 
 
@@ -110,6 +110,7 @@ def evaluate_run(run_dir: str | os.PathLike, split: str = "test", samples: int =
     if isinstance(windows, BoxWindows):  # first-person boxes: squared-pixel metrics as the paper
         result["box"] = box_errors(pred, windows.fut)
         result["constant_velocity"]["box"] = box_errors(constant_velocity(windows.obs, windows.t_fut), windows.fut)
+        result["kalman"] = {"box": box_errors(kalman_constant_velocity(windows.obs, windows.t_fut), windows.fut)}
     if isinstance(model, BiTraPGMM):
         result.update({f"{k}_ml": v for k, v in ade_fde(most_likely_paths(model, windows, dev), windows.fut).items()})
     if nll:

@@ -56,3 +56,30 @@ def box_errors(pred: np.ndarray, gt: np.ndarray, horizons: tuple[int, ...] = (15
     out["cmse"] = float(ce.mean((2, 3)).min(1).mean())
     out["cfmse"] = float(ce[:, :, -1].mean(-1).min(1).mean())
     return out
+
+
+def kalman_constant_velocity(obs: np.ndarray, t_fut: int, dt: float = 1.0, process_var: float = 1.0,
+                             measurement_var: float = 4.0) -> np.ndarray:
+    """Linear Kalman filter with a constant-velocity model per coordinate: obs (N, T_obs, D) -> (N, 1, T_fut, D).
+
+    State (position, velocity) per coordinate; white-acceleration process noise ``process_var``
+    (unit^2 / s^4 times dt terms) and measurement noise ``measurement_var`` (unit^2). Filtered over the
+    observed steps, then the mean is predicted ``t_fut`` steps ahead.
+    """
+    n, t, d = obs.shape
+    f = np.array([[1.0, dt], [0.0, 1.0]])
+    q = process_var * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
+    x = np.stack([obs[:, 0], np.zeros((n, d))], -1)  # (N, D, 2)
+    p = np.broadcast_to(np.diag([measurement_var, 100.0 * measurement_var]), (n, d, 2, 2)).copy()
+    for k in range(1, t):
+        x = x @ f.T
+        p = f @ p @ f.T + q
+        s = p[..., 0, 0] + measurement_var  # (N, D)
+        gain = p[..., :, 0] / s[..., None]  # (N, D, 2)
+        x = x + gain * (obs[:, k] - x[..., 0])[..., None]
+        p = p - gain[..., :, None] * p[..., None, 0, :]
+    out = []
+    for _ in range(t_fut):
+        x = x @ f.T
+        out.append(x[..., 0])
+    return np.stack(out, 1)[:, None]

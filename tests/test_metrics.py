@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from bitrap.metrics import ade_fde, constant_velocity, displacement_errors
+from bitrap.metrics import ade_fde, constant_velocity, displacement_errors, kalman_constant_velocity
 
 
 def test_best_of_k_known_answer():
@@ -25,3 +25,14 @@ def test_constant_velocity_extrapolates():
     cv = constant_velocity(obs, 3)
     np.testing.assert_allclose(cv[0, 0], [[2.0, 1.0], [3.0, 1.5], [4.0, 2.0]])
     assert ade_fde(cv, cv[:, 0]) == {"ade": 0.0, "fde": 0.0}
+
+
+def test_kalman_equals_constant_velocity_on_noise_free_lines_and_beats_it_on_noisy_ones():
+    slope = np.array([2.0, -1.0, 3.0, 0.5])
+    track = np.arange(15)[None, :, None] * slope + 10.0
+    np.testing.assert_allclose(kalman_constant_velocity(track, 45), constant_velocity(track, 45), atol=0.01)
+    truth = np.arange(15, 60)[None, :, None] * slope + 10.0
+    noisy = np.repeat(track, 200, 0) + np.random.default_rng(0).normal(0, 2.0, (200, 15, 4))
+    kf = np.abs(kalman_constant_velocity(noisy, 45)[:, 0] - truth).mean()
+    cv = np.abs(constant_velocity(noisy, 45)[:, 0] - truth).mean()
+    assert kf < 0.9 * cv

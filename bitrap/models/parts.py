@@ -34,15 +34,22 @@ class Encoder(nn.Module):
         self.gru = nn.GRU(hidden, hidden, batch_first=True)
 
     def forward(self, x: Tensor, obs_len: Tensor) -> Tensor:
-        e = F.relu(self.embed(x))
-        t = x.shape[1]
-        if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or bool((obs_len == t).all()):
-            return self.gru(e)[1][0]
-        # Move the padding to the right, then pack, so padded steps never touch the state.
-        shift = (torch.arange(t, device=x.device)[None, :] + (t - obs_len)[:, None]) % t
-        e = torch.gather(e, 1, shift[..., None].expand_as(e))
-        packed = nn.utils.rnn.pack_padded_sequence(e, obs_len.cpu(), batch_first=True, enforce_sorted=False)
-        return self.gru(packed)[1][0]
+        return final_state(self.gru, F.relu(self.embed(x)), obs_len)[0]
+
+
+def final_state(rnn: nn.RNNBase, e: Tensor, obs_len: Tensor):
+    """Final state of ``rnn`` over the valid steps of left-padded inputs e (B, T, F), obs_len (B,).
+
+    Returns the rnn's state (GRU: h of shape (1, B, H); LSTM: (h, c)), padded steps never touched.
+    """
+    t = e.shape[1]
+    if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or bool((obs_len == t).all()):
+        return rnn(e)[1]
+    # Move the padding to the right, then pack.
+    shift = (torch.arange(t, device=e.device)[None, :] + (t - obs_len)[:, None]) % t
+    e = torch.gather(e, 1, shift[..., None].expand_as(e))
+    packed = nn.utils.rnn.pack_padded_sequence(e, obs_len.cpu(), batch_first=True, enforce_sorted=False)
+    return rnn(packed)[1]
 
 
 class FutureEncoder(nn.Module):

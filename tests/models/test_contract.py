@@ -73,11 +73,19 @@ def test_padding_does_not_change_the_encoding(variant):
     x_pad[:, :5] = 0
     x_garbage = x_pad.clone()
     x_garbage[:, :5] = 99.0  # padded steps must be ignored whatever they hold
-    h1 = model.encoder(x_pad, short_len)
-    h2 = model.encoder(x_garbage, short_len)
-    h3 = model.encoder(batch.x[:, 5:], torch.tensor([3, 3, 3, 3]))
-    torch.testing.assert_close(h1, h2)
-    torch.testing.assert_close(h1, h3, atol=1e-6, rtol=1e-5)
+    torch.manual_seed(0)
+    noise = None if variant in ("bitrap_d", "lstm", "bitrap_gmm") else torch.randn(4, 3, 8)
+    kw = {"samples": 3, "generator": torch.Generator().manual_seed(0)} if variant == "bitrap_gmm" else {}
+
+    def run(x, n):
+        if "generator" in kw:
+            kw["generator"] = torch.Generator().manual_seed(0)
+        with torch.no_grad():
+            return model(x, n, noise=noise, **kw).traj
+
+    a = run(x_pad, short_len)
+    torch.testing.assert_close(a, run(x_garbage, short_len))  # padded steps are ignored whatever they hold
+    torch.testing.assert_close(a, run(batch.x[:, 5:], short_len), atol=1e-5, rtol=1e-4)
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
