@@ -22,7 +22,7 @@ class ConfigError(ValueError):
 
 @dataclass
 class DataConfig:
-    source: str = "eth_ucy"  # eth_ucy | simulator | jaad | pie
+    source: str = "eth_ucy"  # eth_ucy | simulator | jaad | pie | csv (your own frame,agent,x,y files)
     root: str | None = None  # data root (folder holding eth_ucy/); None -> $BITRAP_DATA
     scene: str = "eth"  # ETH-UCY held-out test scene: eth | hotel | univ | zara1 | zara2
     protocol: str = "honest"  # honest (backward differences) | legacy (Trajectron++ central differences)
@@ -31,6 +31,8 @@ class DataConfig:
     min_history: int = 2  # training windows need >= this many observed steps (val/test always t_obs)
     rotate: bool = True  # training augmentation: rotate each window by one of 24 angles (15 deg apart)
     sim_agents: int = 600  # simulator only: walkers per split
+    frame_step: int = 10  # csv only: frame ids per annotated step
+    dt: float = 0.4  # csv only: seconds per annotated step
 
 
 @dataclass
@@ -102,8 +104,8 @@ class Config:
 
     def validate(self) -> None:
         checks = [
-            (self.data.source in ("eth_ucy", "simulator", "jaad", "pie"), "data.source", self.data.source,
-             "eth_ucy | simulator | jaad | pie"),
+            (self.data.source in ("eth_ucy", "simulator", "jaad", "pie", "csv"), "data.source", self.data.source,
+             "eth_ucy | simulator | jaad | pie | csv"),
             (not (self.data.rotate and self.data.source in ("jaad", "pie")), "data.rotate", self.data.rotate,
              "false for first-person boxes (rotation is a bird's-eye augmentation)"),
             (self.data.protocol in ("honest", "legacy"), "data.protocol", self.data.protocol,

@@ -32,11 +32,17 @@ def load_split(cfg: DataConfig, split: str, seed: int = 0) -> TrajWindows | BoxW
         else:
             from bitrap.data.pie import load_pie as load
         return load(root, split, t_obs=cfg.t_obs, t_fut=cfg.t_fut)
+    if cfg.source == "csv":
+        from bitrap.data.csv_tracks import load_csv_split
+        from bitrap.data.eth_ucy import data_root
+
+        return load_csv_split(data_root(cfg.root), split, cfg.frame_step, cfg.dt, cfg.protocol, min_history,
+                              cfg.t_obs, cfg.t_fut)
     if cfg.source == "simulator":
         from bitrap.data.simulator import simulate_windows
 
         return simulate_windows(split, cfg.sim_agents, seed, cfg.protocol, min_history, cfg.t_obs, cfg.t_fut)
-    raise ValueError(f"data.source={cfg.source!r}: expected eth_ucy | simulator | jaad | pie")
+    raise ValueError(f"data.source={cfg.source!r}: expected eth_ucy | simulator | jaad | pie | csv")
 
 
 __all__ = ["BoxWindows", "TrajBatch", "TrajWindows", "load_split"]

@@ -1,0 +1,40 @@
+# BiTraP-NP on your own tracks: <root>/{train,val,test}/*.csv with the header frame,agent,x,y (metres).
+#   bitrap train configs/csv/bitrap_np.yaml --set data.root=DIR --out runs/np_mine
+#   bitrap train configs/csv/bitrap_np.yaml --set data.root=DIR --set data.frame_step=1 --set data.dt=0.1 --out runs/np_mine
+# Only what differs from the dataclass defaults (bitrap/config.py) would need to be here; the
+# settings that define the paper's model are repeated for the reader.
+data:
+  source: csv
+  frame_step: 10          # frame ids per annotated step in your files
+  dt: 0.4                 # seconds per annotated step
+  protocol: honest
+  min_history: 2          # training windows with >= 2 observed steps; val/test need all 8
+  rotate: true            # one of 24 rotations per training window
+model:
+  variant: bitrap_np
+  hidden: 256
+  latent: 32
+  mlp: [128, 64]
+  future_hidden: 32
+  decoder_input: 256
+  dropout: 0.25
+  k_train: 20
+  best_of_many: goal
+optim:
+  lr: 1.0e-3
+  lr_decay: 0.999         # per iteration
+  batch_size: 128
+  # The official 50 epochs are not needed: with lr decaying 0.999 per step the rate is 3e-5
+  # after ~3500 steps (12 epochs of ~290 steps) and validation ADE has stopped moving by then
+  # (metrics.jsonl of the reproduce runs; docs/results.md).
+  epochs: 12
+  grad_clip: 1.0
+  kl_max: 100.0
+  kl_center: 400
+  kl_width: 100.0
+  kl_floor: 0.001
+run:
+  seed: 0
+  precision: fp32        # bf16 autocast is ~10% faster here with the same validation ADE (docs/results.md)
+  eval_samples: 20
+  select_metric: ade
