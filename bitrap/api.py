@@ -10,11 +10,11 @@ import torch
 
 from bitrap.checkpoint import load_model
 from bitrap.config import Config, load_config
-from bitrap.data import load_split
+from bitrap.data import BoxWindows, load_split
 from bitrap.evaluate import evaluate_run, sample_futures
 from bitrap.metrics import constant_velocity, displacement_errors
 from bitrap.models import BiTraPGMM
-from bitrap.plot import plot_density, plot_samples
+from bitrap.plot import plot_boxes, plot_density, plot_samples
 from bitrap.train import fit
 
 __all__ = ["Config", "evaluate_run", "fit", "load_config", "load_model", "plot_run", "sample_futures"]
@@ -61,6 +61,13 @@ def plot_run(run_dir: str | os.PathLike, split: str = "test", out: str | os.Path
     windows = load_split(cfg.data, split, cfg.run.seed)
     if len(windows) == 0:
         raise ValueError(f"{split} split of {run_dir} has no windows")
+    if isinstance(windows, BoxWindows):  # first-person boxes: on a blank image-sized canvas
+        idx = np.linspace(0, len(windows) - 1, min(agents, len(windows))).astype(int)
+        sub = windows.subset(idx)
+        pred = sample_futures(model, sub, samples, seed)
+        labels = [f"{v} {p} frame {f}" for v, p, f in zip(sub.video, sub.ped_id, sub.frame)]
+        return [plot_boxes(sub.obs, sub.fut, pred, Path(out) / f"{Path(run_dir).name}_{split}_boxes.png",
+                           f"{cfg.model.variant}, {cfg.data.source} {split}, {samples} samples", labels)]
     # Spread the picks over the split, preferring agents that move (more than 1 m over the future).
     moving = np.flatnonzero(np.linalg.norm(windows.fut[:, -1] - windows.obs[:, -1], axis=-1) > 1.0)
     pool = moving if len(moving) >= agents else np.arange(len(windows))

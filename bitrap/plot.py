@@ -180,3 +180,44 @@ def plot_navsim_scene(robot_obs: np.ndarray, paths: np.ndarray, scores: np.ndarr
     ax.legend(fontsize=7, loc="best")
     fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="collision score (max log-density)")
     return _save(plt, fig, path, title)
+
+
+def plot_boxes(obs: np.ndarray, gt: np.ndarray, pred: np.ndarray, path: str | Path, title: str = "",
+               labels: list[str] | None = None, image_size: tuple[int, int] = (1920, 1080)) -> Path:
+    """First-person boxes on a blank image-sized canvas, one panel per window: observed boxes' centres
+    and last box, the true future centres and final box, sampled future centres and final boxes.
+    obs (N, T_obs, 4), gt (N, T, 4), pred (N, K, T, 4) pixel boxes x1, y1, x2, y2."""
+    from matplotlib.patches import Rectangle
+
+    def centre(b):
+        return (b[..., :2] + b[..., 2:]) / 2
+
+    n = len(obs)
+    plt, fig, axes = _grid(n)
+    for i, ax in enumerate(axes.flat):
+        if i >= n:
+            ax.axis("off")
+            continue
+        ax.set_facecolor("white")
+        for k in range(pred.shape[1]):
+            c = centre(pred[i, k])
+            ax.plot(c[:, 0], c[:, 1], color="tab:orange", alpha=0.3, lw=0.8,
+                    label="sampled centres" if k == 0 else None)
+            b = pred[i, k, -1]
+            ax.add_patch(Rectangle(b[:2], *(b[2:] - b[:2]), fill=False, ec="tab:orange", alpha=0.3, lw=0.6))
+        c = centre(obs[i])
+        ax.plot(c[:, 0], c[:, 1], "o-", color="tab:blue", ms=2, lw=1.5, label="observed centres")
+        b = obs[i, -1]
+        ax.add_patch(Rectangle(b[:2], *(b[2:] - b[:2]), fill=False, ec="tab:blue", lw=1.5))
+        c = centre(gt[i])
+        ax.plot(c[:, 0], c[:, 1], "o-", color="tab:green", ms=2, lw=1.5, label="true centres")
+        b = gt[i, -1]
+        ax.add_patch(Rectangle(b[:2], *(b[2:] - b[:2]), fill=False, ec="tab:green", lw=1.5))
+        ax.set_xlim(0, image_size[0])
+        ax.set_ylim(image_size[1], 0)  # image coordinates: y down
+        ax.set_aspect("equal")
+        if labels:
+            ax.set_title(labels[i], fontsize=8)
+        if i == 0:
+            ax.legend(fontsize=6, loc="lower left")
+    return _save(plt, fig, path, title)

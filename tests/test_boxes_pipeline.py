@@ -70,3 +70,7 @@ def test_jaad_config_trains_and_reports_box_metrics(tmp_path):
     with pytest.raises(ConfigError, match="data.rotate"):
         load_config("configs/jaad/bitrap_np.yaml", ["data.rotate=true"])
     assert isinstance(BoxWindows.to_world(np.zeros((1, 4))), np.ndarray)
+    from bitrap.api import plot_run
+
+    (png,) = plot_run(tmp_path / "run", "test", tmp_path / "plots", agents=2, samples=3)
+    assert png.name.endswith("_boxes.png") and png.stat().st_size > 10_000
