@@ -82,7 +82,7 @@ def plot_run(run_dir: str | os.PathLike, split: str = "test", out: str | os.Path
         b = sub.batch(np.arange(len(sub)))
         with torch.no_grad():
             m = model.mixture(b.x, b.obs_len)
-        goals = (m.log_pi.exp().numpy(), (m.goal_mu + b.last_pos[:, None]).numpy(), m.goal_cov.numpy())
+        goals = (m.log_pi.exp().numpy(), (m.goal_mu + b.last_pos[:, None]).numpy(), m.goal_cov[:, :, 0].numpy())
     out = Path(out)
     name = Path(run_dir).name
     paths = [plot_samples(sub.obs, sub.fut, pred, out / f"{name}_{split}_samples.png",

@@ -3,7 +3,7 @@
 Inputs: ``x`` (B, T_obs, 6) normalised features of full histories (see
 :func:`bitrap.data.features.normalised_inputs`), then the noise:
 BiTraP-NP / TraP-NP ``noise`` (B, K, Z) standard normal; BiTraP-GMM ``u`` (B, K) uniform [0, 1),
-``eps_goal`` (B, K, 2), ``eps_vel`` (B, K, T, 2) standard normal; BiTraP-D none.
+``eps_goal`` (B, K, D), ``eps_vel`` (B, K, T, D) standard normal; BiTraP-D none.
 Outputs: ``goal`` (B, K, 2) and ``traj`` (B, K, T, 2), residuals from the last observed position.
 B and K are dynamic axes.
 """
@@ -40,12 +40,13 @@ def example_inputs(model: nn.Module, batch: int = 2, samples: int = 5, t_obs: in
                    seed: int = 0) -> tuple[list[str], tuple[torch.Tensor, ...]]:
     """Input names and random example tensors for ``model``'s exported graph."""
     g = torch.Generator().manual_seed(seed)
-    x = torch.randn(batch, t_obs, 6, generator=g)
+    x = torch.randn(batch, t_obs, model.cfg.input_dim, generator=g)
     if isinstance(model, BiTraPGMM):
         t = model.horizon
+        d = model.d
         return ["x", "u", "eps_goal", "eps_vel"], (x, torch.rand(batch, samples, generator=g),
-                                                   torch.randn(batch, samples, 2, generator=g),
-                                                   torch.randn(batch, samples, t, 2, generator=g))
+                                                   torch.randn(batch, samples, d, generator=g),
+                                                   torch.randn(batch, samples, t, d, generator=g))
     if model.stochastic:
         return ["x", "noise"], (x, torch.randn(batch, samples, model.latent_dim, generator=g))
     return ["x"], (x,)

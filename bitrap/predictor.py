@@ -42,7 +42,7 @@ class PredictionResult:
     goals: np.ndarray  # (N, K, 2) end points of the sampled futures
     dt: float  # seconds between future steps
     skipped: dict = field(default_factory=dict)  # agent id -> reason it was not predicted
-    mixture: dict | None = None  # GMM only: weights (N, C), goal_mean (N, C, 2), goal_cov (N, C, 2, 2)
+    mixture: dict | None = None  # GMM only: weights (N, C), goal_mean (N, C, 2), goal_cov (N, C, 1, 2, 2)
 
 
 class Predictor:

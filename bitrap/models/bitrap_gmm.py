@@ -40,12 +40,12 @@ class Mixture:
     """Per-component distributions for B agents and C components (positions relative, world unit)."""
 
     log_pi: Tensor  # (B, C) log mixture weights
-    goal_mu: Tensor  # (B, C, 2)
-    goal_cov: Tensor  # (B, C, 2, 2)
-    vel_mu: Tensor  # (B, C, T, 2) velocity means (decoder fed with means)
-    vel_cov: Tensor  # (B, C, T, 2, 2)
-    pos_mu: Tensor  # (B, C, T, 2) integrated position means
-    pos_cov: Tensor  # (B, C, T, 2, 2)
+    goal_mu: Tensor  # (B, C, D); D = 2 for positions, 4 for boxes (centre and size blocks)
+    goal_cov: Tensor  # (B, C, nb, 2, 2); nb = D / 2 independent bivariate blocks
+    vel_mu: Tensor  # (B, C, T, D) velocity means (decoder fed with means)
+    vel_cov: Tensor  # (B, C, T, nb, 2, 2)
+    pos_mu: Tensor  # (B, C, T, D) integrated position means
+    pos_cov: Tensor  # (B, C, T, nb, 2, 2)
 
 
 def zclip(step: int | None, optim: OptimConfig) -> float:
@@ -65,13 +65,16 @@ class BiTraPGMM(nn.Module):
         super().__init__()
         self.cfg, self.horizon = cfg, horizon
         h, c = cfg.hidden, cfg.components
+        if cfg.output_dim % 2:
+            raise ValueError(f"model.output_dim={cfg.output_dim}: the GMM needs an even size (bivariate blocks)")
+        self.d, self.params = cfg.output_dim, 5 * (cfg.output_dim // 2)
         self.encoder = Encoder(cfg.input_dim, h)
         self.future_encoder = FutureEncoder(cfg.output_dim, h, cfg.future_hidden, cfg.dropout)
         self.prior = mlp([h, *cfg.mlp, c])
         self.posterior = mlp([h + 2 * cfg.future_hidden, *cfg.mlp, c])
-        self.goal_head = mlp([h + c, *cfg.mlp, 5])  # mean, log-sigma, correlation
+        self.goal_head = mlp([h + c, *cfg.mlp, self.params])  # per block: mean, log-sigma, correlation
         self.decoder = BidirectionalDecoder(h, cfg.decoder_input, cfg.output_dim, horizon,
-                                            cond_dim=h + c, out_params=5)
+                                            cond_dim=h + c, out_params=self.params)
         self.optim_defaults = OptimConfig()
         self.dt = 0.4  # seconds per step of the integrator; build_model sets it from the data
 
@@ -90,39 +93,39 @@ class BiTraPGMM(nn.Module):
                 eps: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
         """Backward rollout with sampled (or mean, if eps is None) velocity feedback.
 
-        cond (R, H+C) per sample, fwd_rows (R, T, 5) forward-decoder part of the step output,
-        first (R, 2) the goal sample (residual), eps (R, T, 2) or None.
-        Returns velocity means (R, T, 2), covariances (R, T, 2, 2) and the fed-back velocities (R, T, 2).
+        cond (R, H+C) per sample, fwd_rows (R, T, P) forward-decoder part of the step output,
+        first (R, D) the goal sample (residual), eps (R, T, D) or None.
+        Returns velocity means (R, T, D), covariances (R, T, nb, 2, 2) and the fed-back velocities (R, T, D).
         """
         fed: list[Tensor] = []
 
         def emit(t: int, bh: Tensor) -> tuple[Tensor, Tensor]:
             params = self.decoder.out_bwd(bh) + fwd_rows[:, t]
-            mu, cov = G.split_params(params.float())
-            v = mu if eps is None else G.sample(mu, cov, eps[:, t])
+            mu, cov = G.split_blocks(params.float())
+            v = mu if eps is None else G.sample_blocks(mu, cov, eps[:, t])
             fed.append(v)
             return params, v
 
-        params = torch.stack(self.decoder.roll_backward(cond, first, emit), dim=1).float()  # (R, T, 5)
-        mu, cov = G.split_params(params)
+        params = torch.stack(self.decoder.roll_backward(cond, first, emit), dim=1).float()  # (R, T, P)
+        mu, cov = G.split_blocks(params)
         return mu, cov, torch.stack(fed[::-1], dim=1)
 
     def _mixture(self, h: Tensor, log_pi: Tensor, dt: float, sample_feedback: bool) -> Mixture:
         """Enumerate all C components: goal and velocity Gaussians, integrated positions."""
         b, c = h.shape[0], self.cfg.components
         cond = self._cond(h)  # (B, C, H + C)
-        goal_mu, goal_cov = G.split_params(self.goal_head(cond).float())
+        goal_mu, goal_cov = G.split_blocks(self.goal_head(cond).float())
         if sample_feedback:
-            first = G.sample(goal_mu, goal_cov, torch.randn_like(goal_mu))
-            eps = torch.randn(b * c, self.horizon, 2, device=h.device)
+            first = G.sample_blocks(goal_mu, goal_cov, torch.randn_like(goal_mu))
+            eps = torch.randn(b * c, self.horizon, self.d, device=h.device)
         else:
             first, eps = goal_mu, None
         flat = cond.reshape(b * c, -1)
-        fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, 5): once per agent
+        fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, P): once per agent
         fwd_rows = fwd[:, None].expand(b, c, -1, -1).reshape(b * c, self.horizon, -1)
-        vel_mu, vel_cov, _ = self._decode(flat, fwd_rows, first.reshape(b * c, 2).to(h.dtype), eps)
-        vel_mu = vel_mu.view(b, c, self.horizon, 2)
-        vel_cov = vel_cov.view(b, c, self.horizon, 2, 2)
+        vel_mu, vel_cov, _ = self._decode(flat, fwd_rows, first.reshape(b * c, self.d).to(h.dtype), eps)
+        vel_mu = vel_mu.view(b, c, self.horizon, self.d)
+        vel_cov = vel_cov.view(b, c, self.horizon, -1, 2, 2)
         return Mixture(log_pi, goal_mu, goal_cov, vel_mu, vel_cov,
                        pos_mu=dt * vel_mu.cumsum(2), pos_cov=dt**2 * vel_cov.cumsum(2))
 
@@ -134,28 +137,29 @@ class BiTraPGMM(nn.Module):
                 samples: int = 20, generator: torch.Generator | None = None) -> Prediction:
         """Sample futures per agent: z from the prior (independently per agent), then a goal and
         per-step velocities, integrated. ``noise`` = (u (B, K) uniform in [0, 1) for the component
-        by inverse CDF, goal eps (B, K, 2), velocity eps (B, K, T, 2)) standard normal; drawn here
+        by inverse CDF, goal eps (B, K, D), velocity eps (B, K, T, D)) standard normal; drawn here
         from ``generator`` (CPU) when None."""
         h = self.encoder(x, obs_len)
         b, dev = h.shape[0], h.device
         if noise is None:
             k = samples
-            noise = (torch.rand(b, k, generator=generator), torch.randn(b, k, 2, generator=generator),
-                     torch.randn(b, k, self.horizon, 2, generator=generator))
+            noise = (torch.rand(b, k, generator=generator), torch.randn(b, k, self.d, generator=generator),
+                     torch.randn(b, k, self.horizon, self.d, generator=generator))
         u, eps_goal, eps_vel = (n.to(dev) for n in noise)
         k = u.shape[1]
         log_pi = self._log_pi(self.prior(h), zclip(None, self.optim_defaults))  # (B, C)
         cdf = log_pi.exp().cumsum(-1)  # (B, C)
         comp = (u[..., None] > cdf[:, None, :]).sum(-1).clamp(max=self.cfg.components - 1)  # (B, K)
         cond_c = self._cond(h)  # (B, C, H + C)
-        goal_mu, goal_cov = G.split_params(self.goal_head(cond_c).float())
-        fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, 5): once per agent
+        goal_mu, goal_cov = G.split_blocks(self.goal_head(cond_c).float())
+        fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, P): once per agent
         rows = torch.arange(b, device=dev)[:, None]
-        goal = G.sample(goal_mu[rows, comp], goal_cov[rows, comp], eps_goal)  # (B, K, 2)
+        goal = G.sample_blocks(goal_mu[rows, comp], goal_cov[rows, comp], eps_goal)  # (B, K, D)
         cond = cond_c[rows, comp].reshape(b * k, -1)
-        _, _, vel = self._decode(cond, fwd[:, None].expand(b, k, -1, -1).reshape(b * k, self.horizon, 5),
-                                 goal.reshape(b * k, 2).to(h.dtype), eps_vel.reshape(b * k, self.horizon, 2))
-        traj = self.dt * vel.view(b, k, self.horizon, 2).cumsum(2)
+        _, _, vel = self._decode(cond, fwd[:, None].expand(b, k, -1, -1).reshape(b * k, self.horizon, -1),
+                                 goal.reshape(b * k, self.d).to(h.dtype),
+                                 eps_vel.reshape(b * k, self.horizon, self.d))
+        traj = self.dt * vel.view(b, k, self.horizon, self.d).cumsum(2)
         return Prediction(goal=goal, traj=traj)
 
     def mixture(self, x: Tensor, obs_len: Tensor) -> Mixture:
@@ -165,7 +169,7 @@ class BiTraPGMM(nn.Module):
         return self._mixture(h, log_pi, self.dt, sample_feedback=False)
 
     def most_likely(self, x: Tensor, obs_len: Tensor) -> Tensor:
-        """Mean path of the highest-weight component: (B, T, 2) residual."""
+        """Mean path of the highest-weight component: (B, T, D) residual."""
         m = self.mixture(x, obs_len)
         best = m.log_pi.argmax(-1)
         return m.pos_mu[torch.arange(len(best)), best]
@@ -174,14 +178,14 @@ class BiTraPGMM(nn.Module):
     def loss(self, batch: TrajBatch, step: int, optim: OptimConfig) -> dict[str, Tensor]:
         """Goal NLL + forward NLL + backward NLL + KL term - MI (PROTOCOLS "BiTraP-GMM")."""
         h = self.encoder(batch.x, batch.obs_len)
-        y = batch.y.float()  # (B, T, 2)
+        y = batch.y.float()  # (B, T, D)
         clip = zclip(step, optim)
         code = self.future_encoder(batch.y / POSITION_SCALE, h)
         log_q = self._log_pi(self.posterior(torch.cat([h, code], -1)), clip)
         log_p = self._log_pi(self.prior(h), clip)
         m = self._mixture(h, log_q, batch.dt, sample_feedback=True)
-        goal_lp = G.mixture_log_prob(y[:, -1], log_q, m.goal_mu, m.goal_cov).clamp(max=GOAL_LOG_PROB_MAX)
-        fwd_nll = -G.mixture_log_prob(y, log_q, m.pos_mu, m.pos_cov).sum(-1)  # (B,)
+        goal_lp = G.mixture_log_prob_blocks(y[:, -1], log_q, m.goal_mu, m.goal_cov).clamp(max=GOAL_LOG_PROB_MAX)
+        fwd_nll = -G.mixture_log_prob_blocks(y, log_q, m.pos_mu, m.pos_cov).sum(-1)  # (B,)
         out = {"goal_nll": -goal_lp.mean(), "fwd_nll": fwd_nll.mean()}
         total = out["goal_nll"] + out["fwd_nll"]
         if self.cfg.bi_loss:
@@ -189,10 +193,10 @@ class BiTraPGMM(nn.Module):
             # against [current position (0), y_1 .. y_{T-1}].
             rev_mu = m.vel_mu.flip(2).cumsum(2).flip(2)  # sum_{s>=t} v_s
             rev_cov = m.vel_cov.flip(2).cumsum(2).flip(2)
-            pos_b = y[:, None, -1:] - batch.dt * rev_mu  # (B, C, T, 2): index t -> position t-1
+            pos_b = y[:, None, -1:] - batch.dt * rev_mu  # (B, C, T, D): index t -> position t-1
             cov_b = batch.dt**2 * rev_cov
             target = torch.cat([torch.zeros_like(y[:, :1]), y[:, :-1]], dim=1)
-            bwd_nll = -G.mixture_log_prob(target, log_q, pos_b, cov_b).sum(-1)
+            bwd_nll = -G.mixture_log_prob_blocks(target, log_q, pos_b, cov_b).sum(-1)
             out["bwd_nll"] = bwd_nll.mean()
             total = total + out["bwd_nll"]
         q = log_q.exp()

@@ -56,3 +56,33 @@ def mixture_log_prob(x: Tensor, log_pi: Tensor, mu: Tensor, cov: Tensor) -> Tens
     if lp.ndim == 3:
         w = w[..., None]
     return torch.logsumexp(w + lp, dim=1)
+
+
+# -- D-dimensional outputs as D/2 independent bivariate blocks (e.g. box centre and box size) ------
+def split_blocks(p: Tensor) -> tuple[Tensor, Tensor]:
+    """(..., 5 * nb) raw output -> mean (..., 2 * nb), block covariances (..., nb, 2, 2)."""
+    nb = p.shape[-1] // 5
+    mu, cov = split_params(p.unflatten(-1, (nb, 5)))  # (..., nb, 2), (..., nb, 2, 2)
+    return mu.flatten(-2), cov
+
+
+def log_prob_blocks(x: Tensor, mu: Tensor, cov: Tensor) -> Tensor:
+    """Sum of the blocks' log-densities: x, mu (..., 2 * nb), cov (..., nb, 2, 2) -> (...)."""
+    nb = cov.shape[-3]
+    return log_prob(x.unflatten(-1, (nb, 2)), mu.unflatten(-1, (nb, 2)), cov).sum(-1)
+
+
+def sample_blocks(mu: Tensor, cov: Tensor, eps: Tensor) -> Tensor:
+    """Block-wise :func:`sample`: mu, eps (..., 2 * nb), cov (..., nb, 2, 2) -> (..., 2 * nb)."""
+    nb = cov.shape[-3]
+    return sample(mu.unflatten(-1, (nb, 2)), cov, eps.unflatten(-1, (nb, 2))).flatten(-2)
+
+
+def mixture_log_prob_blocks(x: Tensor, log_pi: Tensor, mu: Tensor, cov: Tensor) -> Tensor:
+    """log sum_c pi_c prod_blocks N(...): x (B, D) or (B, T, D); log_pi (B, C); mu (B, C, [T,] D);
+    cov (B, C, [T,] nb, 2, 2)."""
+    lp = log_prob_blocks(x.unsqueeze(1), mu, cov)  # (B, C[, T])
+    w = log_pi.clamp(min=LOG_PI_MIN)
+    if lp.ndim == 3:
+        w = w[..., None]
+    return torch.logsumexp(w + lp, dim=1)

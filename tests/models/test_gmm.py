@@ -60,7 +60,7 @@ def test_mixture_integrates_velocities():
     torch.testing.assert_close(m.pos_mu, 0.4 * m.vel_mu.cumsum(2))
     torch.testing.assert_close(m.pos_cov, 0.16 * m.vel_cov.cumsum(2))
     assert torch.allclose(m.log_pi.exp().sum(-1), torch.ones(6))
-    assert m.pos_cov.shape == (6, 4, 12, 2, 2)
+    assert m.pos_cov.shape == (6, 4, 12, 1, 2, 2)
 
 
 def test_bi_loss_switch_and_finite_gradients():
@@ -95,3 +95,18 @@ def test_short_training_stays_finite_over_seeds(tmp_path):
                                  "optim.epochs=2", "run.eval_samples=5", f"run.seed={seed}"])
         res = fit(cfg, tmp_path / f"s{seed}", progress=False)  # raises on a non-finite loss
         assert math.isfinite(res.best_val["ade"])
+
+
+def test_boxes_use_two_independent_blocks():
+    cfg, model = small_gmm(input_dim=4, output_dim=4)
+    g = torch.Generator().manual_seed(0)
+    bt = TrajBatch(torch.randn(3, 15, 4, generator=g), 0.01 * torch.randn(3, 45, 4, generator=g).cumsum(1),
+                   torch.full((3,), 15), torch.zeros(3, 4), 1 / 30)
+    model.horizon = model.decoder.horizon = 45
+    model.dt = 1 / 30
+    loss = model.loss(bt, 0, cfg.optim)
+    assert torch.isfinite(loss["loss"])
+    with torch.no_grad():
+        m = model.mixture(bt.x, bt.obs_len)
+        pred = model(bt.x, bt.obs_len, samples=5, generator=torch.Generator().manual_seed(0))
+    assert m.pos_cov.shape == (3, 4, 45, 2, 2, 2) and pred.traj.shape == (3, 5, 45, 4)
