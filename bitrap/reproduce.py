@@ -54,6 +54,8 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
     ``nll`` adds KDE-NLL (2000 samples) to each scene's report.
     """
     config = Path(config) if config else Path("configs/eth_ucy") / f"{model}.yaml"
+    command = command or "bitrap reproduce eth_ucy " + shlex.join(
+        ["--model", model, "--protocol", protocol, "--seeds", ",".join(map(str, seeds))])
     rows = []
     for seed in seeds:
         for scene in scenes:
@@ -66,6 +68,7 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
                     extra = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device, nll=True,
                                          progress=progress)
                     report.update({k: v for k, v in extra.items() if "nll" in k})
+                    report["commands"] = [*report.get("commands", []), command]
                     report_path.write_text(json.dumps(report, indent=2))
             else:
                 cfg = load_config(config, [*(overrides or []), f"data.scene={scene}",
@@ -76,6 +79,7 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
                                       report=None, save_samples=run_dir / "test_samples.npz",
                                       progress=progress, nll=nll)
                 report["train_seconds"] = round(training_seconds(run_dir), 1)
+                report["commands"] = [command]
                 report_path.write_text(json.dumps(report, indent=2))
             rows.append({"seed": seed, "scene": scene, **report})
             if progress:
@@ -85,9 +89,15 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
     if nll and results is not None:
         nll_figures(Path(out), protocol, Path(results).parent / "figures")
     if results is not None:
-        command = command or "bitrap reproduce eth_ucy " + shlex.join(
-            ["--model", model, "--protocol", protocol, "--seeds", ",".join(map(str, seeds))])
-        write_table(Path(results), model, protocol, rows, command)
+        # The table shows every scene of these seeds that has a report, also from earlier invocations.
+        table_rows = []
+        for seed in seeds:
+            for scene in SCENES:
+                path = Path(out) / "eth_ucy" / f"{model}-{protocol}" / f"seed{seed}" / scene / "test_report.json"
+                if path.exists():
+                    table_rows.append({"seed": seed, "scene": scene, **json.loads(path.read_text())})
+        commands = sorted({c for r in table_rows for c in r.get("commands", [])}) or [command]
+        write_table(Path(results), model, protocol, table_rows, "`, `".join(commands))
     return rows
 
 
@@ -138,7 +148,7 @@ def table_markdown(model: str, protocol: str, rows: list[dict], command: str) ->
         head += " paper ANLL/FNLL |"
     head += " train s |"
     lines = [
-        f"Command: `{command}`  ",
+        f"Command(s): `{command}`  ",
         f"Protocol: `{protocol}`; best-of-20 ADE/FDE in metres on every full 8+12 test window; "
         "checkpoint chosen on validation ADE; evaluation sampling seed = training seed"
         + ("; KDE-NLL from 2000 samples per agent, clipped at -20." if has_nll else "."),
