@@ -21,7 +21,7 @@ def _grid(n: int):
 
 def _save(plt, fig, path: str | Path, title: str) -> Path:
     if title:
-        fig.suptitle(title)
+        fig.suptitle(title, fontsize=10 if len(fig.axes) > 1 else 8)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
