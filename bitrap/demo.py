@@ -52,7 +52,8 @@ def run_demo(out: str | Path = "runs/demo", seed: int = 0, steps: int = 600, pro
                "seconds": round(time.perf_counter() - t0, 1)}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     # Plot windows whose future turns (the multi-modal cases), spread over the test set.
-    turn = np.abs(np.cross(test.obs[:, -1] - test.obs[:, -2], test.fut[:, -1] - test.obs[:, -1])) > 1.0
+    heading, travel = test.obs[:, -1] - test.obs[:, -2], test.fut[:, -1] - test.obs[:, -1]
+    turn = np.abs(heading[:, 0] * travel[:, 1] - heading[:, 1] * travel[:, 0]) > 1.0  # 2-d cross product
     idx = np.flatnonzero(turn)[::max(1, turn.sum() // 6)][:6]
     plot_samples(test.obs[idx], test.fut[idx], pred[idx], out / "samples.png",
                  "BiTraP-NP on simulated junction walkers (held out): 20 samples",
