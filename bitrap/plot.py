@@ -19,6 +19,14 @@ def _grid(n: int):
     return plt, fig, axes
 
 
+def _panels(n: int):
+    """A grid with one axis per item (extra cells switched off): (pyplot, figure, list of n axes)."""
+    plt, fig, axes = _grid(n)
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    return plt, fig, list(axes.flat[:n])
+
+
 def _save(plt, fig, path: str | Path, title: str) -> Path:
     if title:
         fig.suptitle(title, fontsize=10 if len(fig.axes) > 1 else 8)
@@ -46,11 +54,8 @@ def plot_samples(obs: np.ndarray, gt: np.ndarray | None, pred: np.ndarray, path:
     (N, T, 2) and goal mixture (weights (N, C), means (N, C, 2), covariances (N, C, 2, 2)) drawn as
     2-sigma ellipses whose opacity follows the weight."""
     n = len(obs)
-    plt, fig, axes = _grid(n)
-    for i, ax in enumerate(axes.flat):
-        if i >= n:
-            ax.axis("off")
-            continue
+    plt, fig, panels = _panels(n)
+    for i, ax in enumerate(panels):
         if goal_mixture is not None:
             w, mu, cov = (a[i] for a in goal_mixture)
             for c in np.argsort(w):
@@ -84,11 +89,8 @@ def plot_density(obs: np.ndarray, gt: np.ndarray, pred: np.ndarray, path: str | 
     from scipy.stats import gaussian_kde
 
     n = len(obs)
-    plt, fig, axes = _grid(n)
-    for i, ax in enumerate(axes.flat):
-        if i >= n:
-            ax.axis("off")
-            continue
+    plt, fig, panels = _panels(n)
+    for i, ax in enumerate(panels):
         pts = pred[i].reshape(-1, 2)
         lo = np.minimum(pts.min(0), np.minimum(obs[i].min(0), gt[i].min(0))) - 0.5
         hi = np.maximum(pts.max(0), np.maximum(obs[i].max(0), gt[i].max(0))) + 0.5
@@ -193,11 +195,8 @@ def plot_boxes(obs: np.ndarray, gt: np.ndarray, pred: np.ndarray, path: str | Pa
         return (b[..., :2] + b[..., 2:]) / 2
 
     n = len(obs)
-    plt, fig, axes = _grid(n)
-    for i, ax in enumerate(axes.flat):
-        if i >= n:
-            ax.axis("off")
-            continue
+    plt, fig, panels = _panels(n)
+    for i, ax in enumerate(panels):
         ax.set_facecolor("white")
         for k in range(pred.shape[1]):
             c = centre(pred[i, k])
