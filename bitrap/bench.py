@@ -83,14 +83,14 @@ def inference_ms(cfg: Config, agents: int, samples: int, precision: str, repeats
     return _median_ms(run, repeats)
 
 
-def online_update_ms(threads: int, repeats: int, agents: int = 50) -> float:
+def online_update_ms(threads: int, repeats: int, agents: int = 50, precision: str = "fp32") -> float:
     """Median ms of one OnlinePredictor.update for ``agents`` walkers (untrained BiTraP-NP)."""
     from bitrap.predictor import OnlinePredictor, Predictor
 
     torch.set_num_threads(threads)
     cfg = Config()
     torch.manual_seed(0)
-    online = OnlinePredictor(Predictor(build_model(cfg.model), cfg, dt=0.4), samples=20)
+    online = OnlinePredictor(Predictor(build_model(cfg.model), cfg, dt=0.4, precision=precision), samples=20)
     rng = np.random.default_rng(0)
     start, vel = rng.uniform(-10, 10, (agents, 2)), rng.normal(0, 1, (agents, 2))
     state = {"t": 0}
@@ -105,72 +105,202 @@ def online_update_ms(threads: int, repeats: int, agents: int = 50) -> float:
     return _median_ms(update, repeats, warmup=0)
 
 
-def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats: int = 20) -> dict:
-    """Measure and write the benchmark tables; returns the raw figures."""
+def onnx_latency_ms(variant: str, threads: int, repeats: int) -> dict:
+    """ONNX Runtime and PyTorch (fp32, same graph and noise) ms for one agent with 20 and 2000 samples."""
+    import tempfile
+
+    import onnxruntime as ort
+
+    from bitrap.export import _Exported, example_inputs
+
+    torch.manual_seed(0)
+    cfg = Config()
+    cfg.model.variant = variant
+    model = build_model(cfg.model).eval()
+    wrapped = _Exported(model)
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "m.onnx"
+        names, inputs = example_inputs(model)
+        dynamic = {n: {0: "batch", 1: "samples"} for n in names[1:]}
+        dynamic.update(x={0: "batch"}, goal={0: "batch", 1: "samples"}, traj={0: "batch", 1: "samples"})
+        with torch.no_grad():
+            torch.onnx.export(wrapped, inputs, str(path), input_names=names, output_names=["goal", "traj"],
+                              dynamic_axes=dynamic, opset_version=17, dynamo=False)
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads, opts.inter_op_num_threads = threads, 1
+        sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        for samples in (20, 2000):
+            names, inputs = example_inputs(model, batch=1, samples=samples)
+            feeds = {n: a.numpy() for n, a in zip(names, inputs)}
+            reps = repeats if samples <= 20 else max(5, repeats // 2)
+            out[f"onnx_1x{samples}"] = _median_ms(lambda f=feeds: sess.run(None, f), reps)
+            with torch.no_grad():
+                out[f"torch_1x{samples}"] = _median_ms(lambda i=inputs: wrapped(*i), reps)
+    return out
+
+
+def predict_csv_seconds(threads: int, rows: int = 10_000, repeats: int = 3) -> dict:
+    """Wall seconds of ``bitrap predict`` (a fresh process: imports, load, predict, CSV out) on a
+    ``rows``-row tracks CSV (500 walkers x 20 frames at 2.5 fps), median of ``repeats``."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    import pandas as pd
+
+    from bitrap.shipped import shipped_path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        agents, frames = rows // 20, 20
+        rng = np.random.default_rng(0)
+        start, vel = rng.uniform(-10, 10, (agents, 2)), rng.normal(0, 1.0, (agents, 2))
+        t = np.arange(frames) / 2.5
+        xy = start[:, None] + vel[:, None] * t[None, :, None]
+        pd.DataFrame({"frame": np.tile(np.arange(frames), agents), "agent": np.repeat(np.arange(agents), frames),
+                      "x": xy[..., 0].ravel(), "y": xy[..., 1].ravel()}).to_csv(tmp / "tracks.csv", index=False)
+        model = "eth-ucy-np" if shipped_path("eth-ucy-np") else None
+        if model is None:  # an untrained model of the same size
+            from bitrap.checkpoint import save_checkpoint
+
+            cfg = Config()
+            save_checkpoint(tmp / "run" / "checkpoints", "best", build_model(cfg.model), cfg, {"dt": 0.4})
+            model = str(tmp / "run")
+        cmd = [sys.executable, "-m", "bitrap", "predict", "--model", model, "--tracks", str(tmp / "tracks.csv"),
+               "--fps", "2.5", "--samples", "20", "--out", str(tmp / "preds.csv")]
+        env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            times.append(time.perf_counter() - t0)
+        out_rows = sum(1 for _ in open(tmp / "preds.csv")) - 1
+    return {"seconds": statistics.median(times), "rows_in": rows, "agents": agents, "rows_out": out_rows,
+            "model": "eth-ucy-np (shipped)" if model == "eth-ucy-np" else "untrained BiTraP-NP"}
+
+
+SECTIONS = ("train", "inference", "online", "onnx", "predict")
+
+
+def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats: int = 20,
+              sections: tuple[str, ...] = SECTIONS) -> dict:
+    """Measure ``sections`` and write the benchmark tables; returns the raw figures.
+
+    Sections not measured now keep their figures from the existing ``out`` .json, if any.
+    """
+    bad = set(sections) - set(SECTIONS)
+    if bad:
+        raise ValueError(f"unknown bench section(s) {sorted(bad)}; expected some of {SECTIONS}")
     torch.set_num_threads(threads)
     base = Config()
-    results: dict = {"machine": {"cpu": _cpu_name(), "threads": threads, "torch": torch.__version__,
-                                 "python": platform.python_version()}, "train_step_ms": {}, "inference_ms": {}}
-    rows_train = []
-    settings = [("bitrap_np", "goal", "BiTraP-NP, decode only the goal-selected sample (ours; same gradients)"),
-                ("bitrap_np", "separate", "BiTraP-NP, decode all K samples (the official cost)"),
-                ("bitrap_gmm", "goal", f"BiTraP-GMM, all {base.model.components} components enumerated")]
-    for variant, bom, label in settings:
-        for precision in ("fp32", "bf16"):
+    old = json.loads(out.with_suffix(".json").read_text()) if out.with_suffix(".json").exists() else {}
+    results: dict = {**old, "machine": {"cpu": _cpu_name(), "threads": threads, "torch": torch.__version__,
+                                        "python": platform.python_version()}}
+    results.setdefault("measured", {})
+    stamp = time.strftime("%Y-%m-%d")
+    if "train" in sections:
+        results["train_step_ms"] = {}
+        for variant, bom in TRAIN_SETTINGS:
+            for precision in ("fp32", "bf16"):
+                cfg = Config()
+                cfg.model.variant, cfg.model.best_of_many = variant, bom
+                results["train_step_ms"][f"{variant}_{bom}_{precision}"] = train_step_ms(cfg, precision,
+                                                                                       max(5, repeats // 2))
+    if "inference" in sections:
+        results["inference_ms"] = {}
+        for variant in ("trap_np", "bitrap_np", "bitrap_gmm", "bitrap_d"):
             cfg = Config()
-            cfg.model.variant, cfg.model.best_of_many = variant, bom
-            ms = train_step_ms(cfg, precision, max(5, repeats // 2))
-            results["train_step_ms"][f"{variant}_{bom}_{precision}"] = ms
-            rows_train.append(f"| {label} | {precision} | {ms:.0f} |")
-    rows_inf = []
-    for variant in ("trap_np", "bitrap_np", "bitrap_gmm", "bitrap_d"):
-        cfg = Config()
-        cfg.model.variant = variant
-        for agents, samples in ((1, 20), (1, 2000), (256, 20)):
-            if variant == "bitrap_d" and samples != 20:
-                continue
-            # Small problems can run faster on one thread (less OpenMP overhead): measure both.
-            for n_threads in sorted({1, threads}) if agents * samples <= 20 else (threads,):
-                torch.set_num_threads(n_threads)
-                for precision in ("fp32", "bf16"):
-                    reps = repeats if agents * samples <= 2000 else max(5, repeats // 4)
-                    ms = inference_ms(cfg, agents, samples, precision, reps)
-                    key = f"{variant}_{agents}x{samples}_{precision}_t{n_threads}"
-                    results["inference_ms"][key] = ms
-                    thr = agents * samples / ms * 1000
-                    rows_inf.append(f"| {variant} | {agents} | {samples if variant != 'bitrap_d' else 1} | "
-                                    f"{n_threads} | {precision} | {ms:.1f} | {thr:,.0f} |")
-            torch.set_num_threads(threads)
-    online = online_update_ms(threads, repeats)
-    results["online_update_ms"] = online
-    m = results["machine"]
-    text = "\n".join([
-        "# Benchmarks",
-        "",
-        f"Command: `bitrap bench --threads {threads} --repeats {repeats}`  ",
-        f"Machine: {m['cpu']}, {threads} torch threads, torch {m['torch']}, Python {m['python']}. "
-        "Medians after warm-up; this machine is noisy (±20–40 %), so compare rows of one run.",
-        "",
-        f"## Training step (batch {base.optim.batch_size}, K = {base.model.k_train}, hidden {base.model.hidden}, "
-        "12 future steps, Adam, clipping)",
-        "",
-        "| model and training decode | precision | ms / step |",
-        "|---|---|---|",
-        *rows_train,
-        "",
-        "## Inference (encoder + prior + goals + decoder, random inputs)",
-        "",
-        "| model | agents | samples | threads | precision | ms | trajectories / s |",
-        "|---|---|---|---|---|---|---|",
-        *rows_inf,
-        "",
-        "## OnlinePredictor update (BiTraP-NP, 50 agents with 8 steps of history, 20 samples each)",
-        "",
-        f"{online:.1f} ms per `update` (median), {threads} threads, fp32: resampling, features, prediction.",
-        "",
-    ])
+            cfg.model.variant = variant
+            for agents, samples in ((1, 20), (1, 2000), (256, 20)):
+                if variant == "bitrap_d" and samples != 20:
+                    continue
+                # Small problems can run faster on one thread (less OpenMP overhead): measure both.
+                for n_threads in sorted({1, threads}) if agents * samples <= 20 else (threads,):
+                    torch.set_num_threads(n_threads)
+                    for precision in ("fp32", "bf16"):
+                        reps = repeats if agents * samples <= 2000 else max(5, repeats // 4)
+                        key = f"{variant}_{agents}x{samples}_{precision}_t{n_threads}"
+                        results["inference_ms"][key] = inference_ms(cfg, agents, samples, precision, reps)
+                torch.set_num_threads(threads)
+    if "online" in sections:
+        results["online_update_ms"] = online_update_ms(threads, repeats)
+        results["online_update_ms_bf16"] = online_update_ms(threads, repeats, precision="bf16")
+    if "onnx" in sections:
+        results["onnx_ms"] = {v: onnx_latency_ms(v, threads, repeats) for v in ("bitrap_np", "bitrap_gmm")}
+    if "predict" in sections:
+        results["predict_csv"] = predict_csv_seconds(threads)
+    for sec in sections:
+        results["measured"][sec] = stamp
+    text = render(results, base)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     out.with_suffix(".json").write_text(json.dumps(results, indent=2))
     print(text)
     return results
+
+
+TRAIN_SETTINGS = (("bitrap_np", "goal"), ("bitrap_np", "separate"), ("bitrap_gmm", "goal"))
+
+
+def render(results: dict, base: Config) -> str:
+    """docs/benchmarks.md from the figures of :func:`run_bench`."""
+    m = results["machine"]
+    threads = m["threads"]
+    labels = {("bitrap_np", "goal"): "BiTraP-NP, decode only the goal-selected sample (ours; same gradients)",
+              ("bitrap_np", "separate"): "BiTraP-NP, decode all K samples (the official cost)",
+              ("bitrap_gmm", "goal"): f"BiTraP-GMM, all {base.model.components} components enumerated"}
+    when = results.get("measured", {})
+    lines = ["# Benchmarks", "",
+             f"Command: `bitrap bench --threads {threads}` (sections: `--sections {','.join(SECTIONS)}`)  ",
+             f"Machine: {m['cpu']}, {threads} torch threads, torch {m['torch']}, Python {m['python']}. "
+             "Medians after warm-up; this machine is noisy (±20–40 %), so compare rows of one section.", ""]
+    if "train_step_ms" in results:
+        lines += [f"## Training step (batch {base.optim.batch_size}, K = {base.model.k_train}, hidden "
+                  f"{base.model.hidden}, 12 future steps, Adam, clipping){_when(when, 'train')}", "",
+                  "| model and training decode | precision | ms / step |", "|---|---|---|"]
+        for (variant, bom), label in labels.items():
+            for precision in ("fp32", "bf16"):
+                ms = results["train_step_ms"].get(f"{variant}_{bom}_{precision}")
+                if ms is not None:
+                    lines.append(f"| {label} | {precision} | {ms:.0f} |")
+        lines.append("")
+    if "inference_ms" in results:
+        lines += [f"## Inference (encoder + prior + goals + decoder, random inputs){_when(when, 'inference')}", "",
+                  "| model | agents | samples | threads | precision | ms | trajectories / s |",
+                  "|---|---|---|---|---|---|---|"]
+        for key, ms in results["inference_ms"].items():
+            variant, size, precision, t = key.rsplit("_", 3)
+            agents, samples = (int(v) for v in size.split("x"))
+            thr = agents * (samples if variant != "bitrap_d" else 1) / ms * 1000
+            lines.append(f"| {variant} | {agents} | {samples if variant != 'bitrap_d' else 1} | {t[1:]} | "
+                         f"{precision} | {ms:.1f} | {thr:,.0f} |")
+        lines.append("")
+    if "online_update_ms" in results:
+        lines += [f"## OnlinePredictor update (BiTraP-NP, 50 agents with 8 steps of history, 20 samples each)"
+                  f"{_when(when, 'online')}", "",
+                  f"{results['online_update_ms']:.1f} ms per `update` (median), {threads} threads, fp32"
+                  + (f"; {results['online_update_ms_bf16']:.1f} ms in bf16 (`Predictor.load(..., precision='bf16')`)"
+                     if "online_update_ms_bf16" in results else "")
+                  + ": resampling, features, prediction.", ""]
+    if "onnx_ms" in results:
+        lines += [f"## ONNX Runtime against PyTorch (fp32, one agent, the exported graph with explicit noise)"
+                  f"{_when(when, 'onnx')}", "",
+                  "| model | samples | ONNX Runtime ms | PyTorch ms |", "|---|---|---|---|"]
+        for variant, r in results["onnx_ms"].items():
+            for samples in (20, 2000):
+                lines.append(f"| {variant} | {samples} | {r[f'onnx_1x{samples}']:.1f} | "
+                             f"{r[f'torch_1x{samples}']:.1f} |")
+        lines.append("")
+    if "predict_csv" in results:
+        r = results["predict_csv"]
+        lines += [f"## `bitrap predict` on a CSV{_when(when, 'predict')}", "",
+                  f"{r['rows_in']:,} rows ({r['agents']} walkers x 20 frames at 2.5 fps), model {r['model']}, 20 "
+                  f"samples, {r['rows_out']:,} rows out: **{r['seconds']:.2f} s** wall for the whole command "
+                  f"(new process: imports, load, predict, write), median of 3, OMP_NUM_THREADS={threads}.", ""]
+    return "\n".join(lines)
+
+
+def _when(measured: dict, section: str) -> str:
+    return f" — measured {measured[section]}" if section in measured else ""

@@ -47,14 +47,21 @@ def save_checkpoint(folder: Path, name: str, model: torch.nn.Module, cfg: Config
 
 
 def resolve_checkpoint(source: str | os.PathLike, name: str = "best") -> Path:
-    """Weights file for a run directory (its ``checkpoints/<name>``) or a ``.safetensors`` path."""
+    """Weights file for a run directory (its ``checkpoints/<name>``), a ``.safetensors`` path, or the
+    name of a model shipped in the package (``eth-ucy-np``; see :mod:`bitrap.shipped`)."""
+    from bitrap.shipped import shipped_names, shipped_path
+
     p = Path(source)
+    if not p.exists() and shipped_path(str(source)) is not None:
+        return shipped_path(str(source))
     if p.is_dir():
         p = p / "checkpoints" / f"{name}.safetensors"
     if p.suffix != ".safetensors":
         p = p.with_suffix(".safetensors")
     if not p.is_file() or not p.with_suffix(".json").is_file():
-        raise FileNotFoundError(f"{p}: no checkpoint (expected {p.name} and {p.with_suffix('.json').name})")
+        bare = os.sep not in str(source) and not Path(source).suffix
+        hint = f"; shipped models: {', '.join(shipped_names()) or 'none installed'}" if bare else ""
+        raise FileNotFoundError(f"{p}: no checkpoint (expected {p.name} and {p.with_suffix('.json').name}){hint}")
     return p
 
 

@@ -53,15 +53,22 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--save-samples", help="write obs/gt/pred (world frame) to this .npz")
     e.add_argument("--nll", action="store_true", help="also KDE-NLL (anll, fnll, per step) from --nll-samples")
     e.add_argument("--nll-samples", type=int, default=2000)
+    e.add_argument("--nll-max-agents", type=int, help="score the NLL on every n-th window, n chosen to keep "
+                   "at most this many (default: all)")
+    e.add_argument("--precision", choices=["fp32", "bf16"], help="sampling precision (default: the run's)")
     e.add_argument("--data-root")
     e.add_argument("--device", default="auto")
 
     r = add("reproduce", "train and evaluate a paper setting on every scene, write docs/results.md")
-    r.add_argument("benchmark", choices=["eth_ucy"])
+    r.add_argument("benchmark", choices=["eth_ucy", "jaad", "pie"])
     r.add_argument("--model", default="bitrap_np",
-                   help="setting = configs/eth_ucy/<model>.yaml: bitrap_np, bitrap_gmm, bitrap_gmm_nobiloss, "
-                        "trap_np, bitrap_d")
+                   help="setting = configs/<benchmark>/<model>.yaml: eth_ucy: bitrap_np, bitrap_gmm, "
+                        "bitrap_gmm_nobiloss, trap_np, bitrap_d; jaad / pie: bitrap_np, bitrap_gmm, bitrap_d, lstm")
     r.add_argument("--nll", action="store_true", help="also KDE-NLL from 2000 samples per agent")
+    r.add_argument("--nll-max-agents", type=int, help="per scene, NLL on every n-th test window so that at "
+                   "most this many are scored (default: all)")
+    r.add_argument("--nll-precision", choices=["fp32", "bf16"],
+                   help="sampling precision for NLL added to already-trained runs (default: the run's)")
     r.add_argument("--protocol", default="honest", choices=["honest", "legacy"])
     r.add_argument("--seeds", default="0", help="comma-separated seeds")
     r.add_argument("--scenes", default="eth,hotel,univ,zara1,zara2")
@@ -82,6 +89,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="docs/benchmarks.md")
     b.add_argument("--threads", type=int, default=2)
     b.add_argument("--repeats", type=int, default=20)
+    b.add_argument("--sections", default="train,inference,online,onnx,predict",
+                   help="comma-separated sections to measure; the others keep their figures from --out's .json")
 
     pl = add("plot", "plot sampled futures of a run on a split")
     pl.add_argument("run_dir")
@@ -93,7 +102,8 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--data-root")
 
     pr = add("predict", "predict futures for tracks in a frame,agent,x,y CSV")
-    pr.add_argument("--model", required=True, help="run directory or .safetensors checkpoint")
+    pr.add_argument("--model", required=True, help="shipped model name (eth-ucy-np, eth-ucy-gmm), run directory "
+                    "or .safetensors checkpoint")
     pr.add_argument("--tracks", required=True, help="CSV with columns frame, agent, x, y")
     pr.add_argument("--fps", type=float, default=2.5, help="frame rate of the 'frame' column (default 2.5)")
     pr.add_argument("--samples", type=int, default=20)
@@ -102,9 +112,13 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--plot", help="also draw past, samples and goals to this PNG")
     pr.add_argument("--device", default="cpu")
 
-    ex = add("export", "export a run's model to ONNX (latent noise as explicit inputs)")
+    ex = add("export", "export a run's model to ONNX (latent noise as explicit inputs), or ship it as fp16")
     ex.add_argument("run_dir")
-    ex.add_argument("--onnx", required=True, help="output .onnx path")
+    ex.add_argument("--onnx", help="output .onnx path")
+    ex.add_argument("--ship", metavar="NAME", help="store as shipped model NAME (fp16 + model card)")
+    ex.add_argument("--ship-dir", help="folder for --ship (default: the package's bitrap/weights/)")
+    ex.add_argument("--trained-by", help="for --ship: the command that trained the run (default: bitrap train "
+                    "RUN/config.yaml, the run's full resolved config)")
     ex.add_argument("--checkpoint", default="best", choices=["best", "last"])
 
     nv = add("navsim", "robot-navigation simulation: safest-path collision rate, ROC and P-R")
@@ -115,6 +129,10 @@ def _parser() -> argparse.ArgumentParser:
     nv.add_argument("--repeats", type=int, default=5)
     nv.add_argument("--seed", type=int, default=0)
     nv.add_argument("--kde", default="per-step", choices=["per-step", "pooled"])
+    nv.add_argument("--precision", choices=["fp32", "bf16"], help="sampling precision (default: the run's)")
+    nv.add_argument("--results", default="docs/results.md", help="results document whose navsim table gets "
+                    "this row ('' to skip)")
+    nv.add_argument("--no-progress", action="store_true")
     nv.add_argument("--device", default="auto")
     nv.add_argument("--out", required=True)
 
@@ -158,15 +176,16 @@ def _eval(a) -> int:
     from bitrap.evaluate import evaluate_run
 
     rep = evaluate_run(a.run_dir, a.split, a.samples, a.seed, a.checkpoint, a.device, a.data_root,
-                       a.report, a.save_samples, nll=a.nll, nll_samples=a.nll_samples)
+                       a.report, a.save_samples, nll=a.nll, nll_samples=a.nll_samples,
+                       nll_max_agents=a.nll_max_agents, precision=a.precision)
     cv = rep["constant_velocity"]
     print(f"{a.split}: {rep['n_agents']} agents, best-of-{rep['samples']} ADE {rep['ade']:.4f} FDE {rep['fde']:.4f} "
           f"(constant velocity {cv['ade']:.4f}/{cv['fde']:.4f})")
     if "fde_ml" in rep:
         print(f"most-likely path: ADE {rep['ade_ml']:.4f} FDE {rep['fde_ml']:.4f}")
     if a.nll:
-        print(f"KDE-NLL ({rep['nll_samples']} samples): ANLL {rep['anll']:.3f} FNLL {rep['fnll']:.3f} "
-              f"({rep['nll_seconds_sampling']} s sampling, {rep['nll_seconds_kde']} s KDE)")
+        print(f"KDE-NLL ({rep['nll_samples']} samples, {rep['nll_agents']} agents): ANLL {rep['anll']:.3f} "
+              f"FNLL {rep['fnll']:.3f} ({rep['nll_seconds_sampling']} s sampling, {rep['nll_seconds_kde']} s KDE)")
     return 0
 
 
@@ -177,9 +196,16 @@ def _reproduce(a) -> int:
     if a.max_epochs is not None:
         overrides.append(f"optim.epochs={a.max_epochs}")
     command = "bitrap " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("bitrap") else None
-    reproduce_eth_ucy(a.model, a.protocol, tuple(int(s) for s in a.seeds.split(",")), a.out, a.config,
-                      overrides, tuple(a.scenes.split(",")), a.results, a.device, command,
-                      progress=not a.no_progress, nll=a.nll)
+    seeds = tuple(int(s) for s in a.seeds.split(","))
+    if a.benchmark in ("jaad", "pie"):
+        from bitrap.reproduce import reproduce_boxes
+
+        reproduce_boxes(a.benchmark, a.model, seeds, a.out, a.config, overrides, a.results, a.device, command,
+                        progress=not a.no_progress, nll=a.nll, nll_max_agents=a.nll_max_agents or 1000)
+    else:
+        reproduce_eth_ucy(a.model, a.protocol, seeds, a.out, a.config, overrides, tuple(a.scenes.split(",")),
+                          a.results, a.device, command, progress=not a.no_progress, nll=a.nll,
+                          nll_max_agents=a.nll_max_agents, nll_precision=a.nll_precision)
     print(f"table written to {a.results}")
     return 0
 
@@ -194,7 +220,7 @@ def _demo(a) -> int:
 def _bench(a) -> int:
     from bitrap.bench import run_bench
 
-    run_bench(Path(a.out), threads=a.threads, repeats=a.repeats)
+    run_bench(Path(a.out), threads=a.threads, repeats=a.repeats, sections=tuple(a.sections.split(",")))
     return 0
 
 
@@ -218,16 +244,35 @@ def _predict(a) -> int:
 
 
 def _export(a) -> int:
-    from bitrap.export import export_onnx
+    if not (a.onnx or a.ship):
+        raise SystemExit("bitrap export: give --onnx PATH and/or --ship NAME")
+    if a.onnx:
+        from bitrap.export import export_onnx
 
-    print(f"wrote {export_onnx(a.run_dir, a.onnx, a.checkpoint)}")
+        print(f"wrote {export_onnx(a.run_dir, a.onnx, a.checkpoint)}")
+    if a.ship:
+        import shlex
+
+        from bitrap.shipped import WEIGHTS_DIR, ship_run
+
+        cmd = "bitrap " + shlex.join(sys.argv[1:]) if len(sys.argv) > 2 else None
+        path = ship_run(a.run_dir, a.ship, a.ship_dir or WEIGHTS_DIR, a.checkpoint, command=cmd,
+                        trained_by=a.trained_by)
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB), {path.with_suffix('.json').name}, "
+              f"{path.with_suffix('.md').name}")
     return 0
 
 
 def _navsim(a) -> int:
     from bitrap.navsim import run_navsim
 
-    r = run_navsim(a.run_dir, a.out, a.scene, a.paths, a.samples, a.repeats, a.seed, a.kde, a.device)
+    r = run_navsim(a.run_dir, a.out, a.scene, a.paths, a.samples, a.repeats, a.seed, a.kde, a.device,
+                   progress=not a.no_progress, precision=a.precision)
+    if r["scenes"] and a.results:
+        from bitrap.navsim import write_table_row
+
+        write_table_row(Path(a.results), r, "bitrap " + " ".join(sys.argv[1:]))
+        print(f"row written to {a.results}")
     if r["scenes"]:
         print(f"{r['scenes']} scenes; SPCR {100 * r['spcr']['mean']:.1f} ± {100 * r['spcr']['std']:.1f} % "
               f"(random {100 * r['spcr_random']['mean']:.1f} ± {100 * r['spcr_random']['std']:.1f} %), "

@@ -24,7 +24,7 @@ class ConfigError(ValueError):
 class DataConfig:
     source: str = "eth_ucy"  # eth_ucy | simulator | jaad | pie | csv (your own frame,agent,x,y files)
     root: str | None = None  # data root (folder holding eth_ucy/); None -> $BITRAP_DATA
-    scene: str = "eth"  # ETH-UCY held-out test scene: eth | hotel | univ | zara1 | zara2
+    scene: str = "eth"  # ETH-UCY held-out test scene: eth | hotel | univ | zara1 | zara2 | all (no test)
     protocol: str = "honest"  # honest (backward differences) | legacy (Trajectron++ central differences)
     t_obs: int = 8  # observed steps
     t_fut: int = 12  # predicted steps

@@ -1,7 +1,9 @@
 """``bitrap demo``: the whole pipeline offline on simulated junction walkers, in about a minute.
 
 Trains BiTraP-NP briefly on the built-in simulator, evaluates best-of-20 ADE/FDE on held-out
-walkers against constant velocity, writes ``metrics.json`` and ``samples.png``.
+walkers against constant velocity, writes ``metrics.json`` and ``samples.png``. Then the shipped
+``eth-ucy-np`` model (trained on ETH-UCY only) predicts the same walkers through the
+:class:`~bitrap.predictor.Predictor` API, written to ``shipped.png``.
 """
 
 from __future__ import annotations
@@ -58,9 +60,29 @@ def run_demo(out: str | Path = "runs/demo", seed: int = 0, steps: int = 600, pro
     plot_samples(test.obs[idx], test.fut[idx], pred[idx], out / "samples.png",
                  "BiTraP-NP on simulated junction walkers (held out): 20 samples",
                  baseline=cv[idx, 0])
+    shipped = _shipped_on(test, idx, out, seed)
+    if shipped is not None:
+        metrics["shipped_eth_ucy_np"] = shipped
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     print(f"BiTraP-NP best-of-20  ADE {metrics['bitrap_np']['ade']:.3f} m  FDE {metrics['bitrap_np']['fde']:.3f} m")
     print(f"constant velocity     ADE {metrics['constant_velocity']['ade']:.3f} m  "
           f"FDE {metrics['constant_velocity']['fde']:.3f} m")
+    if shipped is not None:
+        print(f"shipped eth-ucy-np    ADE {shipped['ade']:.3f} m  FDE {shipped['fde']:.3f} m  (trained on ETH-UCY "
+              f"only, never saw the simulator; {out / 'shipped.png'})")
     print(f"{len(test)} held-out windows; {metrics['seconds']:.0f} s; wrote {out / 'metrics.json'} and "
           f"{out / 'samples.png'}")
     return metrics
+
+
+def _shipped_on(test, idx: np.ndarray, out: Path, seed: int) -> dict | None:
+    """Best-of-20 ADE/FDE of the shipped ``eth-ucy-np`` on the simulated test walkers, plus a plot."""
+    from bitrap.predictor import Predictor
+    from bitrap.shipped import shipped_path
+
+    if shipped_path("eth-ucy-np") is None:
+        return None
+    res = Predictor.load("eth-ucy-np").predict(test.obs.astype(np.float64), samples=20, seed=seed)
+    plot_samples(test.obs[idx], test.fut[idx], res.futures[idx], out / "shipped.png",
+                 "shipped eth-ucy-np (trained on ETH-UCY only) on the same walkers: 20 samples")
+    return ade_fde(res.futures, test.fut)

@@ -83,15 +83,23 @@ def kde_nll_of_model(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: i
 def evaluate_run(run_dir: str | os.PathLike, split: str = "test", samples: int = 20, seed: int = 0,
                  checkpoint: str = "best", device: str = "auto", data_root: str | None = None,
                  report: str | os.PathLike | None = None, save_samples: str | os.PathLike | None = None,
-                 progress: bool = True, nll: bool = False, nll_samples: int = 2000) -> dict:
+                 progress: bool = True, nll: bool = False, nll_samples: int = 2000,
+                 nll_max_agents: int | None = None, precision: str | None = None) -> dict:
     """Evaluate a run's checkpoint on ``split`` with the protocol it was trained with.
 
     Returns (and optionally writes as JSON) the report: ``ade``, ``fde``, ``n_agents``,
     ``samples``, the constant-velocity baseline on the same windows, and a ``protocol`` object;
     with ``nll`` also ``anll``, ``fnll`` and ``nll_per_step`` from ``nll_samples`` samples; for the
     GMM also ``fde_ml`` / ``ade_ml`` of the most-likely path (highest-weight component's mean).
+    ``nll_max_agents`` scores the NLL on every n-th window only (n the smallest stride that keeps at
+    most that many; ``nll_stride`` and ``nll_agents`` in the report). ``precision`` overrides the
+    run's (fp32 | bf16) for sampling.
     """
     model, cfg, meta = load_model(run_dir, checkpoint)
+    if precision is not None:
+        if precision not in ("fp32", "bf16"):
+            raise ValueError(f"precision={precision!r}: expected fp32 or bf16")
+        cfg.run.precision = precision
     if data_root is not None:
         cfg.data.root = data_root
     dev = resolve_device(device)
@@ -114,8 +122,11 @@ def evaluate_run(run_dir: str | os.PathLike, split: str = "test", samples: int =
     if isinstance(model, BiTraPGMM):
         result.update({f"{k}_ml": v for k, v in ade_fde(most_likely_paths(model, windows, dev), windows.fut).items()})
     if nll:
-        result.update(kde_nll_of_model(model, windows, nll_samples, seed, dev, cfg.run.precision,
+        stride = 1 if not nll_max_agents else max(1, -(-len(windows) // nll_max_agents))
+        scored = windows if stride == 1 else windows.subset(np.arange(0, len(windows), stride))
+        result.update(kde_nll_of_model(model, scored, nll_samples, seed, dev, cfg.run.precision,
                                        progress=progress))
+        result.update(nll_stride=stride, nll_agents=len(scored))
     if report is not None:
         _write_atomic(Path(report), json.dumps(result, indent=2))
     if save_samples is not None:

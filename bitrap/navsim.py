@@ -237,14 +237,18 @@ def simulate(windows: TrajWindows, samples: np.ndarray, n_paths: int = 100, repe
 
 def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n_paths: int = 100,
                samples: int = 2000, repeats: int = 5, seed: int = 0, kde: str = "per-step",
-               device: str = "auto", progress: bool = True) -> dict:
-    """``bitrap navsim``: predict every test window of the scene, simulate, write JSON and plots."""
+               device: str = "auto", progress: bool = True, precision: str | None = None) -> dict:
+    """``bitrap navsim``: predict every test window of the scene, simulate, write JSON and plots.
+
+    ``precision`` (fp32 | bf16) overrides the run's for sampling the neighbours' futures."""
     from bitrap.checkpoint import load_model
     from bitrap.data import load_split
     from bitrap.device import resolve_device
     from bitrap.evaluate import sample_futures
 
     model, cfg, _ = load_model(run_dir)
+    if precision is not None:
+        cfg.run.precision = precision
     if scene is not None:
         cfg.data.scene = scene
     dev = resolve_device(device)
@@ -261,7 +265,7 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
     t0 = time.perf_counter()
     result = simulate(windows, pred, n_paths, repeats, seed, kde, progress) if scenes else {"scenes": 0}
     result.update({"model": cfg.model.variant, "protocol": cfg.data.protocol, "scene": cfg.data.scene,
-                   "samples": samples, "seconds_predict": round(t_pred, 1),
+                   "samples": samples, "precision": cfg.run.precision, "seconds_predict": round(t_pred, 1),
                    "seconds_simulate": round(time.perf_counter() - t0, 1), "run_dir": str(run_dir)})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -287,3 +291,47 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
             if shown == 3:
                 break
     return result
+
+
+# -- results table --------------------------------------------------------------------------------
+#: Paper (BiTraP supplementary), per scene: random SPCR, then (SPCR, AUC, AP) for NP and GMM, in %.
+PAPER = {"eth": (0.6, (0.3, 92.3, 24.2), (0.1, 95.5, 26.0)), "hotel": (0.4, (0.1, 86.4, 22.4), (0.0, 91.6, 29.1)),
+         "univ": (8.5, (5.8, 81.0, 33.4), (3.6, 87.6, 43.4)), "zara1": (2.4, (0.6, 88.9, 38.6), (0.8, 90.4, 41.6)),
+         "zara2": (6.1, (3.2, 81.0, 44.0), (2.5, 87.5, 52.6))}
+TABLE_START, TABLE_END = "<!-- bitrap:navsim:start -->", "<!-- bitrap:navsim:end -->"
+TABLE_HEAD = ("| model | protocol | scene | KDE | scenes | collided : free | SPCR random | SPCR model | AUC | AP-40 "
+              "| paper SPCR / AUC / AP (random) | command |")
+
+
+def table_row(result: dict, command: str) -> str:
+    """One Markdown row of the navsim table for a ``navsim.json`` result."""
+    def pm(key: str, scale: float = 100.0, unit: str = "") -> str:
+        return f"{scale * result[key]['mean']:.1f} ± {scale * result[key]['std']:.1f}{unit}"
+
+    paper = PAPER.get(result["scene"])
+    ref = "–"
+    if paper and result["model"] in ("bitrap_np", "bitrap_gmm"):
+        spcr, auc, ap = paper[1] if result["model"] == "bitrap_np" else paper[2]
+        ref = f"{spcr} % / {auc} / {ap} ({paper[0]} %)"
+    return (f"| {result['model']} | {result['protocol']} | {result['scene']} | {result['kde']} | {result['scenes']} "
+            f"| {result['collided_to_free'].replace(':', ' : ')} | {pm('spcr_random', unit=' %')} "
+            f"| {pm('spcr', unit=' %')} | {pm('auc')} | {pm('ap40')} | {ref} | `{command}` |")
+
+
+def write_table_row(path: Path, result: dict, command: str) -> None:
+    """Insert or replace this (model, protocol, scene, KDE) row of the navsim table in ``path``."""
+    import re
+
+    row = table_row(result, command)
+    key = row.split("|")[1:5]
+    text = path.read_text() if path.exists() else "# Results\n"
+    pattern = re.compile(re.escape(TABLE_START) + "(.*?)" + re.escape(TABLE_END), re.S)
+    m = pattern.search(text)
+    rows = [ln for ln in (m.group(1).splitlines() if m else []) if ln.startswith("| ") and not ln.startswith("| model")]
+    rows = [ln for ln in rows if ln.split("|")[1:5] != key] + [row]
+    rows.sort(key=lambda ln: ln.split("|")[1:5])
+    body = "\n".join([TABLE_START, TABLE_HEAD, "|" + "---|" * (TABLE_HEAD.count("|") - 1), *rows, TABLE_END])
+    text = pattern.sub(lambda _: body, text) if m else text.rstrip() + "\n\n" + body + "\n"
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)

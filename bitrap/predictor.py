@@ -1,7 +1,7 @@
 """Use a trained model outside the benchmark: ``Predictor`` for batches of tracks, and
 ``OnlinePredictor`` for detections arriving frame by frame.
 
-    p = Predictor.load("runs/np_hotel")                  # a run directory or a .safetensors file
+    p = Predictor.load("eth-ucy-np")                     # shipped model, run directory or .safetensors
     out = p.predict(tracks, samples=20, seed=0)           # tracks: (N, T, 2) array at the model's dt,
                                                           # or a frame/agent/x/y table + fps
     out.futures  # (N, K, T_fut, 2) world frame, the caller's units; out.agent_ids in the same order
@@ -48,20 +48,27 @@ class PredictionResult:
 class Predictor:
     """A trained model with its protocol, ready to predict from observed tracks."""
 
-    def __init__(self, model, cfg: Config, dt: float, device: str = "cpu"):
+    def __init__(self, model, cfg: Config, dt: float, device: str = "cpu", precision: str | None = None):
         self.model, self.cfg, self.dt = model, cfg, dt
         self.device = resolve_device(device)
         self.model.to(self.device).eval()
+        if precision is not None:
+            if precision not in ("fp32", "bf16"):
+                raise ValueError(f"precision={precision!r}: expected fp32 or bf16")
+            cfg.run.precision = precision
 
     @classmethod
-    def load(cls, source: str | os.PathLike, device: str = "cpu", checkpoint: str = "best") -> Predictor:
-        """From a run directory or a ``.safetensors`` checkpoint (with its ``.json`` sidecar)."""
+    def load(cls, source: str | os.PathLike, device: str = "cpu", checkpoint: str = "best",
+             precision: str | None = None) -> Predictor:
+        """From a shipped model's name (``eth-ucy-np``, ``eth-ucy-gmm``), a run directory or a
+        ``.safetensors`` checkpoint (with its ``.json`` sidecar). ``precision`` (fp32 | bf16)
+        overrides the run's for sampling; bf16 is about 2.5x faster on CPUs with bf16 matrix units."""
         model, cfg, meta = load_model(source, checkpoint)
         if cfg.data.protocol != "honest":
             log.warning("%s was trained with data.protocol=%r, whose inputs read future positions; its "
                         "predictions from observed tracks alone are not what it was trained for",
                         source, cfg.data.protocol)
-        return cls(model, cfg, float(meta.get("dt", 0.4)), device)
+        return cls(model, cfg, float(meta.get("dt", 0.4)), device, precision)
 
     @property
     def t_obs(self) -> int:

@@ -46,13 +46,17 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
                       out: str | Path = "runs/reproduce", config: str | Path | None = None,
                       overrides: list[str] | None = None, scenes: tuple[str, ...] = SCENES,
                       results: str | Path | None = "docs/results.md", device: str = "auto",
-                      command: str | None = None, progress: bool = True, nll: bool = False) -> list[dict]:
+                      command: str | None = None, progress: bool = True, nll: bool = False,
+                      nll_max_agents: int | None = None, nll_precision: str | None = None) -> list[dict]:
     """Train + evaluate a setting on each leave-one-out scene; returns one row per (seed, scene).
 
     ``model`` names the setting: the config ``configs/eth_ucy/<model>.yaml`` (its ``model.variant``
     picks the architecture, e.g. ``bitrap_gmm_nobiloss`` is BiTraP-GMM without the backward NLL).
-    ``nll`` adds KDE-NLL (2000 samples) to each scene's report.
+    ``nll`` adds KDE-NLL (2000 samples) to each scene's report, on every n-th test window where
+    the scene has more than ``nll_max_agents`` (see :func:`bitrap.evaluate.evaluate_run`), sampled
+    in ``nll_precision`` (default: the run's).
     """
+    nll_kw = dict(nll_max_agents=nll_max_agents)
     config = Path(config) if config else Path("configs/eth_ucy") / f"{model}.yaml"
     command = command or "bitrap reproduce eth_ucy " + shlex.join(
         ["--model", model, "--protocol", protocol, "--seeds", ",".join(map(str, seeds))])
@@ -66,7 +70,7 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
                 log.info("%s: done already (%s)", scene, report_path)
                 if nll and "anll" not in report:  # trained and scored before: add the NLL only
                     extra = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device, nll=True,
-                                         progress=progress)
+                                         progress=progress, precision=nll_precision, **nll_kw)
                     report.update({k: v for k, v in extra.items() if "nll" in k})
                     report["commands"] = [*report.get("commands", []), command]
                     report_path.write_text(json.dumps(report, indent=2))
@@ -77,7 +81,7 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
                 fit(cfg, run_dir, resume=True, progress=progress)
                 report = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device,
                                       report=None, save_samples=run_dir / "test_samples.npz",
-                                      progress=progress, nll=nll)
+                                      progress=progress, nll=nll, **nll_kw)
                 report["train_seconds"] = round(training_seconds(run_dir), 1)
                 report["commands"] = [command]
                 report_path.write_text(json.dumps(report, indent=2))
@@ -162,7 +166,8 @@ def table_markdown(model: str, protocol: str, rows: list[dict], command: str) ->
         if has_ml:
             out += f" {r['fde_ml']:.3f} |" if "fde_ml" in r else " – |"
         if has_nll:
-            out += f" {r['anll']:.2f} | {r['fnll']:.2f} |" if "anll" in r else " – | – |"
+            mark = "*" if r.get("nll_stride", 1) > 1 else ""
+            out += f" {r['anll']:.2f}{mark} | {r['fnll']:.2f}{mark} |" if "anll" in r else " – | – |"
         if ref:
             v = ref.get(scene) if scene else _avg_ref(ref)
             out += f" {v[0]:.2f}/{v[1]:.2f} |" if v else " – |"
@@ -184,6 +189,10 @@ def table_markdown(model: str, protocol: str, rows: list[dict], command: str) ->
         avg["cv_ade"] = _mean(rs, "ade", "constant_velocity")
         avg["cv_fde"] = _mean(rs, "fde", "constant_velocity")
         lines.append(f"| **average** | {seed} | |{cells(avg, None)} {sum(r.get('train_seconds', 0) for r in rs):.0f} |")
+    strided = [f"{r['scene']} every {r['nll_stride']}th window ({r['nll_agents']} agents)"
+               for r in rows if r.get("nll_stride", 1) > 1]
+    if strided:
+        lines += ["", "\\* NLL on a regular subsample of the test windows: " + "; ".join(strided) + "."]
     return "\n".join(lines)
 
 
@@ -201,6 +210,108 @@ def write_table(path: Path, model: str, protocol: str, rows: list[dict], command
     pattern = re.compile(re.escape(start) + ".*?" + re.escape(end), re.S)
     text = pattern.sub(lambda _: body, text) if pattern.search(text) else text.rstrip() + "\n\n" + body + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+# -- first-person view (JAAD, PIE): Table I ---------------------------------------------------------
+#: Table I of Yao et al. (RA-L 2021), JAAD: MSE 0.5/1.0/1.5 s, C-MSE, CF-MSE (squared pixels), KDE-NLL.
+PAPER_JAAD = {"bitrap_np": (38, 94, 222, 177, 565, 18.9), "bitrap_gmm": (153, 250, 585, 501, 998, 16.0),
+              "bitrap_d": (93, 378, 1206, 1105, 4565, None), "lstm": (289, 569, 1558, None, None, None),
+              "linear": (233, 857, 2303, None, None, None)}
+BOX_KEYS = ("mse_15", "mse_30", "mse_45", "cmse", "cfmse")
+BOX_MODELS = ("bitrap_np", "bitrap_gmm", "bitrap_d", "lstm")
+
+
+def reproduce_boxes(benchmark: str = "jaad", model: str = "bitrap_np", seeds: tuple[int, ...] = (0,),
+                    out: str | Path = "runs/reproduce", config: str | Path | None = None,
+                    overrides: list[str] | None = None, results: str | Path | None = "docs/results.md",
+                    device: str = "auto", command: str | None = None, progress: bool = True, nll: bool = False,
+                    nll_max_agents: int | None = 1000) -> list[dict]:
+    """Train + evaluate ``configs/<benchmark>/<model>.yaml`` (JAAD or PIE boxes) per seed; resumable.
+
+    Runs live under ``<out>/<benchmark>/<model>/seed<seed>``. The table in ``results`` gathers every
+    model of the benchmark that has a report, with the Kalman and constant-velocity baselines
+    measured on the same windows and the paper's Table I for JAAD.
+    """
+    if benchmark not in ("jaad", "pie"):
+        raise ValueError(f"benchmark={benchmark!r}: expected jaad or pie")
+    config = Path(config) if config else Path("configs") / benchmark / f"{model}.yaml"
+    command = command or f"bitrap reproduce {benchmark} --model {model} --seeds {','.join(map(str, seeds))}"
+    rows = []
+    for seed in seeds:
+        run_dir = Path(out) / benchmark / model / f"seed{seed}"
+        report_path = run_dir / "test_report.json"
+        if report_path.exists():
+            report = json.loads(report_path.read_text())
+            if nll and "anll" not in report:
+                extra = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device, nll=True,
+                                     progress=progress, nll_max_agents=nll_max_agents)
+                report.update({k: v for k, v in extra.items() if "nll" in k})
+                report["commands"] = [*report.get("commands", []), command]
+                report_path.write_text(json.dumps(report, indent=2))
+        else:
+            cfg = load_config(config, [*(overrides or []), f"run.seed={seed}", f"run.device={device}"])
+            fit(cfg, run_dir, resume=True, progress=progress)
+            report = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device, progress=progress,
+                                  nll=nll, nll_max_agents=nll_max_agents)
+            report["train_seconds"] = round(training_seconds(run_dir), 1)
+            report["commands"] = [command]
+            report_path.write_text(json.dumps(report, indent=2))
+        rows.append({"seed": seed, "model": model, **report})
+        if progress:
+            b = report["box"]
+            print(f"{benchmark} {model} seed {seed}: MSE {b['mse_15']:.0f}/{b['mse_30']:.0f}/{b['mse_45']:.0f} "
+                  f"C-MSE {b['cmse']:.0f} CF-MSE {b['cfmse']:.0f}", file=sys.stderr)
+    if results is not None:
+        reports = sorted(Path(out, benchmark).glob("*/seed*/test_report.json"))
+        table = [{"model": p.parents[1].name, "seed": int(p.parent.name[4:]), **json.loads(p.read_text())}
+                 for p in reports]
+        write_box_table(Path(results), benchmark, table)
+    return rows
+
+
+def box_table_markdown(benchmark: str, rows: list[dict]) -> str:
+    """Per model and seed: box MSEs, C-MSE, CF-MSE (and NLL); baselines; the paper's Table I."""
+    head = "| model | seed | samples | MSE 0.5 s | MSE 1.0 s | MSE 1.5 s | C-MSE | CF-MSE | NLL | train s | command |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    order = {m: i for i, m in enumerate(BOX_MODELS)}
+    for r in sorted(rows, key=lambda r: (order.get(r["model"], 99), r["seed"])):
+        b = r["box"]
+        nll = f"{r['anll']:.1f}" + ("*" if r.get("nll_stride", 1) > 1 else "") if "anll" in r else "–"
+        cells = " | ".join(f"{b[k]:.0f}" for k in BOX_KEYS)
+        lines.append(f"| {r['model']} | {r['seed']} | {r['samples']} | {cells} | {nll} | "
+                     f"{r.get('train_seconds', '–')} | `{'`, `'.join(r.get('commands', []))}` |")
+    if rows:
+        first = rows[0]
+        for name, res in (("Kalman filter, constant velocity (ours)", first["kalman"]["box"]),
+                          ("constant velocity, last step (ours)", first["constant_velocity"]["box"])):
+            lines.append(f"| {name} | – | 1 | " + " | ".join(f"{res[k]:.0f}" for k in BOX_KEYS) + " | – | – | – |")
+    if benchmark == "jaad":
+        for name, ref in PAPER_JAAD.items():
+            cells = " | ".join("–" if v is None else str(v) for v in ref[:5])
+            lines.append(f"| paper: {name} | – | {20 if name in ('bitrap_np', 'bitrap_gmm') else 1} | {cells} | "
+                         f"{ref[5] if ref[5] is not None else '–'} | – | Yao et al. 2021, Table I |")
+    strided = sorted({f"{r['model']}: every {r['nll_stride']}th test window ({r['nll_agents']} windows)"
+                      for r in rows if r.get("nll_stride", 1) > 1})
+    notes = ["", "Squared pixels on x1, y1, x2, y2 (MSE over the first 15/30/45 frames) and box centres "
+             "(C-MSE over 45 frames, CF-MSE at the last); best of 20 samples per window for the stochastic "
+             "models (minimum of the window's averaged error), then the mean over windows. NLL: KDE-NLL of the "
+             "4-d pixel box from 2000 samples per window, averaged over the 45 steps, clipped at -20."]
+    if strided:
+        notes.append("\\* NLL on a regular subsample of the test windows: " + "; ".join(strided) + ".")
+    return "\n".join(lines + notes)
+
+
+def write_box_table(path: Path, benchmark: str, rows: list[dict]) -> None:
+    """Replace (or append) the benchmark's Table-I section of the results document."""
+    start, end = f"<!-- bitrap:{benchmark}:start -->", f"<!-- bitrap:{benchmark}:end -->"
+    name = {"jaad": "JAAD", "pie": "PIE"}[benchmark]
+    body = f"{start}\n### {name}: box prediction (Table I)\n\n{box_table_markdown(benchmark, rows)}\n{end}"
+    text = path.read_text() if path.exists() else "# Results\n"
+    pattern = re.compile(re.escape(start) + ".*?" + re.escape(end), re.S)
+    text = pattern.sub(lambda _: body, text) if pattern.search(text) else text.rstrip() + "\n\n" + body + "\n"
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text)
     tmp.replace(path)

@@ -74,3 +74,31 @@ def test_jaad_config_trains_and_reports_box_metrics(tmp_path):
 
     (png,) = plot_run(tmp_path / "run", "test", tmp_path / "plots", agents=2, samples=3)
     assert png.name.endswith("_boxes.png") and png.stat().st_size > 10_000
+
+
+def test_reproduce_jaad_writes_table_one_and_box_nll(tmp_path):
+    from bitrap.reproduce import reproduce_boxes
+
+    data = _fake_jaad(tmp_path)
+    small = ["model.hidden=32", "model.latent=8", "model.mlp=[32,16]", "model.future_hidden=8",
+             "model.decoder_input=16", "model.k_train=4", "optim.batch_size=8", "optim.epochs=1",
+             "run.eval_samples=4", f"data.root={data}"]
+    results = tmp_path / "results.md"
+    results.write_text("# Results\n\nkept text\n")
+    out = tmp_path / "runs"
+    reproduce_boxes("jaad", "bitrap_d", out=out, overrides=small, results=results, progress=False)
+    (row,) = reproduce_boxes("jaad", "bitrap_np", out=out, overrides=small, results=results, progress=False,
+                             nll=True, nll_max_agents=5)
+    assert row["nll_stride"] == 3 and row["nll_agents"] == 4  # 12 windows, every 3rd
+    assert np.isfinite(row["anll"]) and len(row["nll_per_step"]) == 45
+    text = results.read_text()
+    assert "kept text" in text and text.count("<!-- bitrap:jaad:start -->") == 1
+    table = text.split("<!-- bitrap:jaad:start -->")[1]
+    assert "| bitrap_np | 0 | 20 |" in table and "| bitrap_d | 0 | 1 |" in table
+    assert table.index("| bitrap_np |") < table.index("| bitrap_d |")  # Table I order
+    assert "paper: bitrap_np | – | 20 | 38 | 94 | 222 | 177 | 565 | 18.9" in table
+    # A second call is a no-op on finished runs (resumable), and the table is rewritten, not appended.
+    reproduce_boxes("jaad", "bitrap_d", out=out, overrides=small, results=results, progress=False)
+    assert results.read_text().count("| bitrap_d | 0 |") == 1
+    with pytest.raises(ValueError, match="jaad or pie"):
+        reproduce_boxes("kitti", "bitrap_np", out=out, results=None)

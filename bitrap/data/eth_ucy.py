@@ -18,6 +18,9 @@ from bitrap.data.batch import TrajWindows
 from bitrap.data.windows import Track, concat_windows, make_windows, split_contiguous
 
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+#: Pseudo-scene for deployment models: every recording's train part (``raw/train``) and val part
+#: (``raw/val``), no held-out test scene.
+ALL_SCENES = "all"
 SPLITS = ("train", "val", "test")
 DT = 0.4  # seconds per annotated step
 FRAME_STEP = 10  # frame ids per annotated step
@@ -87,11 +90,17 @@ def read_track_file(path: Path, frame_step: int = FRAME_STEP, delimiter: str | N
 
 def split_files(root: Path, scene: str, split: str) -> list[Path]:
     """The text files of ``<root>/<scene>/<split>/``, sorted; clear errors for a bad scene or split."""
-    if scene not in SCENES:
-        raise ValueError(f"data.scene={scene!r}: expected one of {SCENES}")
+    if scene not in SCENES and scene != ALL_SCENES:
+        raise ValueError(f"data.scene={scene!r}: expected one of {SCENES} or {ALL_SCENES!r}")
     if split not in SPLITS:
         raise ValueError(f"split={split!r}: expected one of {SPLITS}")
-    folder = Path(root) / scene / split
+    if scene == ALL_SCENES:
+        if split == "test":
+            raise ValueError("data.scene='all' trains on every scene and has no held-out test split; "
+                             "evaluate on --split val, or pick a scene for leave-one-out testing")
+        folder = Path(root) / "raw" / split
+    else:
+        folder = Path(root) / scene / split
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: missing ETH-UCY folder (expected <root>/<scene>/{{train,val,test}}/; "
                                 f"download with `bitrap data download eth-ucy --to DIR`)")

@@ -1,0 +1,32 @@
+# BiTraP-NP on PIE boxes (Yao et al., RA-L 2021, Table I), split by set (train 01/02/04, val 05/06, test 03).
+#   bitrap train configs/pie/bitrap_np.yaml --out runs/pie_np
+#   bitrap eval runs/pie_np --split test --samples 20
+# 15 observed + 45 predicted frames at 30 Hz; boxes as centre/size / image size; no rotation.
+data:
+  source: pie
+  t_obs: 15
+  t_fut: 45
+  min_history: 15
+  rotate: false
+model:
+  variant: bitrap_np
+  input_dim: 4
+  output_dim: 4
+  hidden: 256
+  latent: 32
+  mlp: [128, 64]
+  future_hidden: 32
+  decoder_input: 256
+  dropout: 0.25
+  k_train: 20
+optim:
+  lr: 1.0e-3
+  lr_decay: 0.999
+  batch_size: 128
+  epochs: 12
+  grad_clip: 1.0
+run:
+  seed: 0
+  precision: fp32
+  eval_samples: 20
+  select_metric: ade       # best-of-20 mean L2 over the 4 box coordinates (pixels), on validation
