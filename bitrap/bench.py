@@ -181,7 +181,25 @@ def predict_csv_seconds(threads: int, rows: int = 10_000, repeats: int = 3) -> d
             "model": "eth-ucy-np (shipped)" if model == "eth-ucy-np" else "untrained BiTraP-NP"}
 
 
-SECTIONS = ("train", "inference", "online", "onnx", "predict")
+def kde_univ_seconds(agents: int = 24334, samples: int = 2000, steps: int = 12, batch: int = 16) -> dict:
+    """Seconds of the KDE-NLL metric alone on a split the size of ETH-UCY univ's test split
+    (``agents`` x ``samples`` x ``steps`` 2-d clouds; random walks stand in for model samples,
+    the KDE cost depends only on the shapes), streamed ``batch`` agents at a time as in eval."""
+    from bitrap.kde import kde_nll_per_agent
+
+    rng = np.random.default_rng(0)
+    total = 0.0
+    for s in range(0, agents, batch):
+        b = min(batch, agents - s)
+        pred = np.cumsum(rng.normal(0, 0.3, (b, samples, steps, 2)), 2).astype(np.float32)
+        gt = np.cumsum(rng.normal(0, 0.3, (b, steps, 2)), 1).astype(np.float32)
+        t0 = time.perf_counter()
+        kde_nll_per_agent(pred, gt)
+        total += time.perf_counter() - t0
+    return {"seconds": total, "agents": agents, "samples": samples, "steps": steps}
+
+
+SECTIONS = ("train", "inference", "online", "onnx", "predict", "kde")
 
 
 def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats: int = 20,
@@ -231,6 +249,8 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
         results["onnx_ms"] = {v: onnx_latency_ms(v, threads, repeats) for v in ("bitrap_np", "bitrap_gmm")}
     if "predict" in sections:
         results["predict_csv"] = predict_csv_seconds(threads)
+    if "kde" in sections:
+        results["kde_univ"] = kde_univ_seconds()
     for sec in sections:
         results["measured"][sec] = stamp
     text = render(results, base)
@@ -299,6 +319,13 @@ def render(results: dict, base: Config) -> str:
                   f"{r['rows_in']:,} rows ({r['agents']} walkers x 20 frames at 2.5 fps), model {r['model']}, 20 "
                   f"samples, {r['rows_out']:,} rows out: **{r['seconds']:.2f} s** wall for the whole command "
                   f"(new process: imports, load, predict, write), median of 3, OMP_NUM_THREADS={threads}.", ""]
+    if "kde_univ" in results:
+        r = results["kde_univ"]
+        lines += [f"## KDE-NLL metric on a univ-sized split{_when(when, 'kde')}", "",
+                  f"{r['agents']:,} agents x {r['samples']} samples x {r['steps']} steps (the size of ETH-UCY univ's "
+                  f"test split): **{r['seconds']:.0f} s** for the batched KDEs alone (Scott bandwidth, full "
+                  f"covariance, float64), {threads} threads. Sampling the 2000 futures is the model's cost and is "
+                  "reported with each NLL result in `docs/results.md`.", ""]
     return "\n".join(lines)
 
 

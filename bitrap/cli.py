@@ -89,7 +89,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="docs/benchmarks.md")
     b.add_argument("--threads", type=int, default=2)
     b.add_argument("--repeats", type=int, default=20)
-    b.add_argument("--sections", default="train,inference,online,onnx,predict",
+    b.add_argument("--sections", default="train,inference,online,onnx,predict,kde",
                    help="comma-separated sections to measure; the others keep their figures from --out's .json")
 
     pl = add("plot", "plot sampled futures of a run on a split")
@@ -130,6 +130,9 @@ def _parser() -> argparse.ArgumentParser:
     nv.add_argument("--seed", type=int, default=0)
     nv.add_argument("--kde", default="per-step", choices=["per-step", "pooled"])
     nv.add_argument("--precision", choices=["fp32", "bf16"], help="sampling precision (default: the run's)")
+    nv.add_argument("--control", default="box", choices=["box", "corridor"],
+                    help="Bezier control points: uniform in the start-goal rectangle (box, default) or within "
+                         "+-0.6 path lengths of the straight line (corridor)")
     nv.add_argument("--results", default="docs/results.md", help="results document whose navsim table gets "
                     "this row ('' to skip)")
     nv.add_argument("--no-progress", action="store_true")
@@ -267,7 +270,7 @@ def _navsim(a) -> int:
     from bitrap.navsim import run_navsim
 
     r = run_navsim(a.run_dir, a.out, a.scene, a.paths, a.samples, a.repeats, a.seed, a.kde, a.device,
-                   progress=not a.no_progress, precision=a.precision)
+                   progress=not a.no_progress, precision=a.precision, control=a.control)
     if r["scenes"] and a.results:
         from bitrap.navsim import write_table_row
 

@@ -42,15 +42,22 @@ THRESHOLDS = np.linspace(6.0, -10.0, 161)  # gamma sweep for the drawn curves
 
 
 # -- candidate paths ------------------------------------------------------------------------------
+CONTROL_READINGS = ("box", "corridor")
+
+
 def bezier_paths(start: np.ndarray, goal: np.ndarray, n_paths: int, rng: np.random.Generator,
-                 steps: int = 12, jitter: float = 0.5) -> np.ndarray:
+                 steps: int = 12, jitter: float = 0.5, control: str = "box") -> np.ndarray:
     """Random Bezier paths from ``start`` (2,) to ``goal`` (2,): (n_paths, steps, 2) way-points.
 
-    Half the curves are quadratic, half cubic; control points are drawn around the straight line
-    (along it uniformly in [0, 1] of its length, across it within +-0.6 of its length, at least
-    0.5 m). Way-points sit at equal arc length; all but the last are jittered by up to
-    +-``jitter`` of the step length in each coordinate.
+    Half the curves are quadratic, half cubic. The paper says only "random control points"; two
+    readings: ``box`` (default) draws them uniformly in the axis-aligned rectangle spanned by start
+    and goal; ``corridor`` around the straight line (along it uniformly in [0, 1] of its length,
+    across it within +-0.6 of its length, at least 0.5 m), which bends paths much further.
+    Way-points sit at equal arc length; all but the last are jittered by up to +-``jitter`` of the
+    step length in each coordinate.
     """
+    if control not in CONTROL_READINGS:
+        raise ValueError(f"control={control!r}: expected one of {CONTROL_READINGS}")
     d = goal - start
     length = max(float(np.linalg.norm(d)), 1e-6)
     along = d / length
@@ -60,7 +67,10 @@ def bezier_paths(start: np.ndarray, goal: np.ndarray, n_paths: int, rng: np.rand
     out = np.empty((n_paths, steps, 2))
     for i in range(n_paths):
         n_ctrl = 1 if i % 2 == 0 else 2
-        ctrl = [start + rng.uniform(0, 1) * d + rng.uniform(-spread, spread) * across for _ in range(n_ctrl)]
+        if control == "box":
+            ctrl = [rng.uniform(np.minimum(start, goal), np.maximum(start, goal)) for _ in range(n_ctrl)]
+        else:
+            ctrl = [start + rng.uniform(0, 1) * d + rng.uniform(-spread, spread) * across for _ in range(n_ctrl)]
         pts = np.array([start, *sorted(ctrl, key=lambda c: float((c - start) @ along)), goal])
         curve = _bezier(pts, dense)
         seg = np.linalg.norm(np.diff(curve, axis=0), axis=1)
@@ -202,7 +212,7 @@ def find_scenes(windows: TrajWindows) -> list[NavScene]:
 
 
 def simulate(windows: TrajWindows, samples: np.ndarray, n_paths: int = 100, repeats: int = 5, seed: int = 0,
-             kde: str = "per-step", progress: bool = True) -> dict:
+             kde: str = "per-step", progress: bool = True, control: str = "box") -> dict:
     """Run both tasks. samples: (N, K, T, 2) predicted futures of every window, world frame."""
     from tqdm import tqdm
 
@@ -213,7 +223,7 @@ def simulate(windows: TrajWindows, samples: np.ndarray, n_paths: int = 100, repe
         picked_safe, picked_random, all_scores, all_labels = [], [], [], []
         for sc in tqdm(scenes, desc=f"navsim repeat {rep + 1}/{repeats}", disable=not progress, leave=False):
             start, goal = windows.obs[sc.robot, -1].astype(float), windows.fut[sc.robot, -1].astype(float)
-            paths = bezier_paths(start, goal, n_paths, rng, windows.t_fut)
+            paths = bezier_paths(start, goal, n_paths, rng, windows.t_fut, control=control)
             labels = collision_labels(paths, windows.fut[sc.neighbours])
             scores = collision_scores(paths, samples[sc.neighbours], kde)
             lowest = np.flatnonzero(scores == scores.min())
@@ -231,13 +241,14 @@ def simulate(windows: TrajWindows, samples: np.ndarray, n_paths: int = 100, repe
                for k in ("spcr", "spcr_random", "auc", "ap40")}
     col = sum(r["collided_paths"] for r in per_repeat)
     free = sum(r["free_paths"] for r in per_repeat)
-    return {"scenes": len(scenes), "paths_per_scene": n_paths, "repeats": repeats, "kde": kde,
+    return {"scenes": len(scenes), "paths_per_scene": n_paths, "repeats": repeats, "kde": kde, "control": control,
             "collided_to_free": f"1:{free / max(col, 1):.0f}", **summary, "per_repeat": per_repeat}
 
 
 def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n_paths: int = 100,
                samples: int = 2000, repeats: int = 5, seed: int = 0, kde: str = "per-step",
-               device: str = "auto", progress: bool = True, precision: str | None = None) -> dict:
+               device: str = "auto", progress: bool = True, precision: str | None = None,
+               control: str = "box") -> dict:
     """``bitrap navsim``: predict every test window of the scene, simulate, write JSON and plots.
 
     ``precision`` (fp32 | bf16) overrides the run's for sampling the neighbours' futures."""
@@ -263,7 +274,7 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
                                       device=dev, precision=cfg.run.precision, progress=progress)
     t_pred = time.perf_counter() - t0
     t0 = time.perf_counter()
-    result = simulate(windows, pred, n_paths, repeats, seed, kde, progress) if scenes else {"scenes": 0}
+    result = simulate(windows, pred, n_paths, repeats, seed, kde, progress, control) if scenes else {"scenes": 0}
     result.update({"model": cfg.model.variant, "protocol": cfg.data.protocol, "scene": cfg.data.scene,
                    "samples": samples, "precision": cfg.run.precision, "seconds_predict": round(t_pred, 1),
                    "seconds_simulate": round(time.perf_counter() - t0, 1), "run_dir": str(run_dir)})
@@ -278,7 +289,7 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
         rng, shown = np.random.default_rng(seed * 1000), 0
         for sc in scenes:
             start, goal = windows.obs[sc.robot, -1].astype(float), windows.fut[sc.robot, -1].astype(float)
-            paths = bezier_paths(start, goal, n_paths, rng, windows.t_fut)
+            paths = bezier_paths(start, goal, n_paths, rng, windows.t_fut, control=control)
             labels = collision_labels(paths, windows.fut[sc.neighbours])
             if not labels.any() or labels.all():
                 continue
@@ -299,8 +310,8 @@ PAPER = {"eth": (0.6, (0.3, 92.3, 24.2), (0.1, 95.5, 26.0)), "hotel": (0.4, (0.1
          "univ": (8.5, (5.8, 81.0, 33.4), (3.6, 87.6, 43.4)), "zara1": (2.4, (0.6, 88.9, 38.6), (0.8, 90.4, 41.6)),
          "zara2": (6.1, (3.2, 81.0, 44.0), (2.5, 87.5, 52.6))}
 TABLE_START, TABLE_END = "<!-- bitrap:navsim:start -->", "<!-- bitrap:navsim:end -->"
-TABLE_HEAD = ("| model | protocol | scene | KDE | scenes | collided : free | SPCR random | SPCR model | AUC | AP-40 "
-              "| paper SPCR / AUC / AP (random) | command |")
+TABLE_HEAD = ("| model | protocol | scene | KDE, control points | scenes | collided : free | SPCR random | SPCR model "
+              "| AUC | AP-40 | paper SPCR / AUC / AP (random) | command |")
 
 
 def table_row(result: dict, command: str) -> str:
@@ -313,7 +324,8 @@ def table_row(result: dict, command: str) -> str:
     if paper and result["model"] in ("bitrap_np", "bitrap_gmm"):
         spcr, auc, ap = paper[1] if result["model"] == "bitrap_np" else paper[2]
         ref = f"{spcr} % / {auc} / {ap} ({paper[0]} %)"
-    return (f"| {result['model']} | {result['protocol']} | {result['scene']} | {result['kde']} | {result['scenes']} "
+    reading = f"{result['kde']}, {result.get('control', 'corridor')}"
+    return (f"| {result['model']} | {result['protocol']} | {result['scene']} | {reading} | {result['scenes']} "
             f"| {result['collided_to_free'].replace(':', ' : ')} | {pm('spcr_random', unit=' %')} "
             f"| {pm('spcr', unit=' %')} | {pm('auc')} | {pm('ap40')} | {ref} | `{command}` |")
 

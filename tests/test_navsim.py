@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 from sklearn.metrics import precision_recall_curve, roc_auc_score
 
 from bitrap.navsim import (
@@ -12,16 +13,25 @@ from bitrap.navsim import (
 )
 
 
-def test_bezier_paths_start_and_end_where_they_must():
+@pytest.mark.parametrize("control", ["box", "corridor"])
+def test_bezier_paths_start_and_end_where_they_must(control):
     rng = np.random.default_rng(0)
     start, goal = np.array([1.0, 2.0]), np.array([5.0, -1.0])
-    paths = bezier_paths(start, goal, 50, rng)
+    paths = bezier_paths(start, goal, 50, rng, control=control)
     assert paths.shape == (50, 12, 2)
     np.testing.assert_allclose(paths[:, -1], np.broadcast_to(goal, (50, 2)))
     step = np.linalg.norm(goal - start) / 12
     first = np.linalg.norm(paths[:, 0] - start, axis=1)
     assert first.max() < 4 * step  # the first way-point is about one (curved, jittered) step away
     assert len({tuple(p[5]) for p in paths}) == 50  # random curves
+    if control == "box":  # curves stay in the start-goal rectangle, up to the way-point jitter
+        lo, hi = np.minimum(start, goal) - 0.5 * step, np.maximum(start, goal) + 0.5 * step
+        assert (paths >= lo - 1e-9).all() and (paths <= hi + 1e-9).all()
+
+
+def test_unknown_control_reading_is_an_error():
+    with pytest.raises(ValueError, match="control='wide'"):
+        bezier_paths(np.zeros(2), np.ones(2), 4, np.random.default_rng(0), control="wide")
 
 
 def test_collision_labels():
