@@ -29,3 +29,17 @@ def tiny_overrides() -> list[str]:
     return ["data.source=simulator", "data.sim_agents=60", "model.hidden=32", "model.latent=8",
             "model.mlp=[32,16]", "model.future_hidden=8", "model.decoder_input=16", "model.k_train=5",
             "optim.batch_size=32", "optim.epochs=2", "run.eval_samples=5", "run.device=cpu"]
+
+
+@pytest.fixture(scope="session")
+def tiny_np_run(tmp_path_factory) -> Path:
+    """A tiny BiTraP-NP trained for one epoch on the simulator (shared, read-only)."""
+    from bitrap.config import load_config
+    from bitrap.train import fit
+
+    overrides = ["data.source=simulator", "data.sim_agents=40", "model.hidden=32", "model.latent=8",
+                 "model.mlp=[32,16]", "model.future_hidden=8", "model.decoder_input=16", "model.k_train=5",
+                 "optim.batch_size=32", "optim.epochs=1", "run.eval_samples=5"]
+    path = tmp_path_factory.mktemp("tiny_np") / "run"
+    fit(load_config(None, overrides), path, progress=False)
+    return path

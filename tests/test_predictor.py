@@ -3,21 +3,14 @@ import pandas as pd
 import pytest
 
 from bitrap.checkpoint import load_model
-from bitrap.config import load_config
 from bitrap.data import load_split
 from bitrap.evaluate import sample_futures
 from bitrap.predictor import Predictor
-from bitrap.train import fit
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    overrides = ["data.source=simulator", "data.sim_agents=40", "model.hidden=32", "model.latent=8",
-                 "model.mlp=[32,16]", "model.future_hidden=8", "model.decoder_input=16", "model.k_train=5",
-                 "optim.batch_size=32", "optim.epochs=1", "run.eval_samples=5"]
-    path = tmp_path_factory.mktemp("pred") / "run"
-    fit(load_config(None, overrides), path, progress=False)
-    return path
+@pytest.fixture
+def run(tiny_np_run):
+    return tiny_np_run
 
 
 def test_predictor_equals_eval_on_the_same_windows(run):

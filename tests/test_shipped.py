@@ -8,23 +8,17 @@ from safetensors.torch import load_file
 
 from bitrap import shipped
 from bitrap.checkpoint import load_model
-from bitrap.config import DataConfig, load_config
+from bitrap.config import DataConfig
 from bitrap.data import load_split
 from bitrap.evaluate import sample_futures
 from bitrap.predictor import Predictor
-from bitrap.train import fit
 
 SHIPPED = ("eth-ucy-np", "eth-ucy-gmm")
 
 
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    overrides = ["data.source=simulator", "data.sim_agents=40", "model.hidden=32", "model.latent=8",
-                 "model.mlp=[32,16]", "model.future_hidden=8", "model.decoder_input=16", "model.k_train=5",
-                 "optim.batch_size=32", "optim.epochs=1", "run.eval_samples=5"]
-    path = tmp_path_factory.mktemp("ship") / "run"
-    fit(load_config(None, overrides), path, progress=False)
-    return path
+@pytest.fixture
+def tiny_run(tiny_np_run):
+    return tiny_np_run
 
 
 def test_ship_run_writes_fp16_weights_card_and_loads_by_name(tiny_run, tmp_path, monkeypatch):
