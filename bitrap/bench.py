@@ -111,7 +111,7 @@ def onnx_latency_ms(variant: str, threads: int, repeats: int) -> dict:
 
     import onnxruntime as ort
 
-    from bitrap.export import _Exported, example_inputs
+    from bitrap.export import _Exported, example_inputs, export_model
 
     torch.manual_seed(0)
     cfg = Config()
@@ -120,13 +120,7 @@ def onnx_latency_ms(variant: str, threads: int, repeats: int) -> dict:
     wrapped = _Exported(model)
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "m.onnx"
-        names, inputs = example_inputs(model)
-        dynamic = {n: {0: "batch", 1: "samples"} for n in names[1:]}
-        dynamic.update(x={0: "batch"}, goal={0: "batch", 1: "samples"}, traj={0: "batch", 1: "samples"})
-        with torch.no_grad():
-            torch.onnx.export(wrapped, inputs, str(path), input_names=names, output_names=["goal", "traj"],
-                              dynamic_axes=dynamic, opset_version=17, dynamo=False)
+        path = export_model(model, Path(tmp) / "m.onnx")
         opts = ort.SessionOptions()
         opts.intra_op_num_threads, opts.inter_op_num_threads = threads, 1
         sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])

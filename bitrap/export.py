@@ -55,7 +55,12 @@ def example_inputs(model: nn.Module, batch: int = 2, samples: int = 5, t_obs: in
 def export_onnx(run_dir: str | os.PathLike, path: str | os.PathLike, checkpoint: str = "best") -> Path:
     """Write ``path`` (.onnx) for the run's checkpoint; returns the path."""
     model, cfg, _ = load_model(run_dir, checkpoint)
-    names, inputs = example_inputs(model, t_obs=cfg.data.t_obs)
+    return export_model(model, path, cfg.data.t_obs)
+
+
+def export_model(model: nn.Module, path: str | os.PathLike, t_obs: int = 8) -> Path:
+    """Write ``path`` (.onnx) for an in-memory model; returns the path."""
+    names, inputs = example_inputs(model, t_obs=t_obs)
     dynamic = {"x": {0: "batch"}, "goal": {0: "batch", 1: "samples"}, "traj": {0: "batch", 1: "samples"}}
     for n in names[1:]:
         dynamic[n] = {0: "batch", 1: "samples"}

@@ -16,7 +16,6 @@ import os
 import time
 from pathlib import Path
 
-import torch
 from safetensors.torch import save_file
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
@@ -137,10 +136,3 @@ def model_card(card: dict, cfg) -> str:
         f"Made {card['date']}.",
         "",
     ])
-
-
-def load_shipped_state(path: Path) -> dict[str, torch.Tensor]:
-    """The shipped weights as float32 tensors."""
-    from safetensors.torch import load_file
-
-    return {k: (v.float() if v.is_floating_point() else v) for k, v in load_file(str(path)).items()}
