@@ -214,12 +214,12 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
     stamp = time.strftime("%Y-%m-%d")
     if "train" in sections:
         results["train_step_ms"] = {}
-        for variant, bom in TRAIN_SETTINGS:
+        for variant, bom, select in TRAIN_SETTINGS:
             for precision in ("fp32", "bf16"):
                 cfg = Config()
-                cfg.model.variant, cfg.model.best_of_many = variant, bom
-                results["train_step_ms"][f"{variant}_{bom}_{precision}"] = train_step_ms(cfg, precision,
-                                                                                       max(5, repeats // 2))
+                cfg.model.variant, cfg.model.best_of_many, cfg.model.select_precision = variant, bom, select
+                key = f"{variant}_{bom}{'_all' if select == 'all' else ''}_{precision}"
+                results["train_step_ms"][key] = train_step_ms(cfg, precision, max(5, repeats // 2))
     if "inference" in sections:
         results["inference_ms"] = {}
         for variant in ("trap_np", "bitrap_np", "bitrap_gmm", "bitrap_d"):
@@ -255,7 +255,9 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
     return results
 
 
-TRAIN_SETTINGS = (("bitrap_np", "goal"), ("bitrap_np", "separate"), ("bitrap_gmm", "goal"))
+#: (variant, model.best_of_many, model.select_precision) per training-step row
+TRAIN_SETTINGS = (("bitrap_np", "goal", "bf16"), ("bitrap_np", "separate", "bf16"),
+                  ("bitrap_np", "separate", "all"), ("bitrap_gmm", "goal", "bf16"))
 
 
 def render(results: dict, base: Config) -> str:
@@ -263,7 +265,8 @@ def render(results: dict, base: Config) -> str:
     m = results["machine"]
     threads = m["threads"]
     labels = {("bitrap_np", "goal"): "BiTraP-NP, decode only the goal-selected sample (ours; same gradients)",
-              ("bitrap_np", "separate"): "BiTraP-NP, decode all K samples (the official cost)",
+              ("bitrap_np", "separate"): "BiTraP-NP, separate minima (no-gradient bf16 pass over all K picks the path)",
+              ("bitrap_np", "separate_all"): "BiTraP-NP, separate minima, all K decoded with gradients (official cost)",
               ("bitrap_gmm", "goal"): f"BiTraP-GMM, all {base.model.components} components enumerated"}
     when = results.get("measured", {})
     lines = ["# Benchmarks", "",

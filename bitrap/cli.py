@@ -68,7 +68,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--nll-max-agents", type=int, help="per scene, NLL on every n-th test window so that at "
                    "most this many are scored (default: all)")
     r.add_argument("--nll-precision", choices=["fp32", "bf16"],
-                   help="sampling precision for NLL added to already-trained runs (default: the run's)")
+                   help="sampling precision for the NLL samples only (default: the run's)")
     r.add_argument("--protocol", default="honest", choices=["honest", "legacy"])
     r.add_argument("--seeds", default="0", help="comma-separated seeds")
     r.add_argument("--scenes", default="eth,hotel,univ,zara1,zara2")

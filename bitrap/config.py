@@ -49,6 +49,9 @@ class ModelConfig:
     k_train: int = 20  # latent samples per agent in the best-of-many training loss
     best_of_many: str = "goal"  # goal: the sample nearest the true goal scores goal and path (official);
     # separate: minimum goal error and minimum path error taken independently (the paper's equation)
+    select_precision: str = "bf16"  # separate only: precision of the no-gradient pass that finds each
+    # agent's best path (fp32 | bf16; the loss and its gradients are in run.precision), or "all":
+    # decode all K paths with gradients (the official code's way; same loss, ~4x the step time)
     components: int = 25  # GMM only: categorical latent size (official: 25)
     bi_loss: bool = True  # GMM only: add the backward NLL (False = the paper's "without bi-loss" ablation)
     mi_weight: float = 1.0  # GMM only: weight of the batch mutual information subtracted from the loss
@@ -116,6 +119,8 @@ class Config:
              self.model.variant, "bitrap_np | bitrap_gmm | bitrap_d | trap_np | lstm"),
             (self.model.best_of_many in ("goal", "separate"), "model.best_of_many",
              self.model.best_of_many, "goal | separate"),
+            (self.model.select_precision in ("fp32", "bf16", "all"), "model.select_precision",
+             self.model.select_precision, "fp32 | bf16 | all"),
             (self.run.precision in ("fp32", "bf16"), "run.precision", self.run.precision, "fp32 | bf16"),
             (self.run.select_metric in ("ade", "fde"), "run.select_metric", self.run.select_metric,
              "ade | fde"),

@@ -39,7 +39,9 @@ PAPER_NLL = {
 }
 REFERENCES = {("bitrap_np", "legacy"): ("paper", PAPER_NP),
               ("bitrap_np", "honest"): ("official code, leak fixed", OFFICIAL_FIXED_NP),
-              ("bitrap_gmm", "legacy"): ("paper", PAPER_GMM)}
+              ("bitrap_gmm", "legacy"): ("paper", PAPER_GMM),
+              ("bitrap_np_separate", "legacy"): ("paper", PAPER_NP),
+              ("bitrap_np_separate", "honest"): ("official code, leak fixed", OFFICIAL_FIXED_NP)}
 
 
 def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds: tuple[int, ...] = (0,),
@@ -54,7 +56,7 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
     picks the architecture, e.g. ``bitrap_gmm_nobiloss`` is BiTraP-GMM without the backward NLL).
     ``nll`` adds KDE-NLL (2000 samples) to each scene's report, on every n-th test window where
     the scene has more than ``nll_max_agents`` (see :func:`bitrap.evaluate.evaluate_run`), sampled
-    in ``nll_precision`` (default: the run's).
+    in ``nll_precision`` (default: the run's; best-of-20 always uses the run's precision).
     """
     nll_kw = dict(nll_max_agents=nll_max_agents)
     config = Path(config) if config else Path("configs/eth_ucy") / f"{model}.yaml"
@@ -81,7 +83,11 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
                 fit(cfg, run_dir, resume=True, progress=progress)
                 report = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device,
                                       report=None, save_samples=run_dir / "test_samples.npz",
-                                      progress=progress, nll=nll, **nll_kw)
+                                      progress=progress, nll=nll and nll_precision is None, **nll_kw)
+                if nll and nll_precision is not None:  # best-of-20 in the run's precision, NLL in nll_precision
+                    extra = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device, nll=True,
+                                         progress=progress, precision=nll_precision, **nll_kw)
+                    report.update({k: v for k, v in extra.items() if "nll" in k})
                 report["train_seconds"] = round(training_seconds(run_dir), 1)
                 report["commands"] = [command]
                 report_path.write_text(json.dumps(report, indent=2))

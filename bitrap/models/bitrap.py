@@ -101,15 +101,31 @@ class BiTraP(nn.Module):
             sel = goal[torch.arange(b), best][:, None]  # (B, 1, 2)
             traj_l = torch.linalg.norm(self.decoder(h, sel)[:, 0] - y, dim=-1).sum(-1).mean()
             goal_l = goal_err[torch.arange(b), best].mean()
-        else:
+        elif self.cfg.select_precision == "all":  # decode all K with gradients (the official cost)
             traj_err = torch.linalg.norm(self.decoder(h, goal) - y[:, None], dim=-1).sum(-1)  # (B, K)
             traj_l = traj_err.min(dim=1).values.mean()
+            goal_l = goal_err.min(dim=1).values.mean()
+        else:
+            # min over K of the path error only reaches the best path, so find it without a graph
+            # (all K paths, cheap in bf16), then decode that one path with gradients.
+            best = self.best_paths(h, goal, y)
+            sel = goal[torch.arange(b), best][:, None]
+            traj_l = torch.linalg.norm(self.decoder(h, sel)[:, 0] - y, dim=-1).sum(-1).mean()
             goal_l = goal_err.min(dim=1).values.mean()
         kl = GaussianLatent.kl(mu_q.float(), logvar_q.float(), mu_p.float(), logvar_p.float())
         kl = kl.clamp(min=optim.kl_floor).mean()
         kl_w = kl_weight(step, optim)
         return {"loss": goal_l + traj_l + kl_w * kl, "goal": goal_l, "traj": traj_l, "kl": kl,
                 "kl_weight": torch.tensor(kl_w)}
+
+
+    @torch.no_grad()
+    def best_paths(self, h: Tensor, goal: Tensor, y: Tensor) -> Tensor:
+        """Index (B,) of the sample whose decoded path (from goal (B, K, 2)) is nearest y (B, T, 2)."""
+        bf16 = self.cfg.select_precision == "bf16"
+        with torch.autocast(h.device.type, dtype=torch.bfloat16, enabled=bf16):
+            traj = self.decoder(h, goal)
+        return torch.linalg.norm(traj.float() - y[:, None], dim=-1).sum(-1).argmin(dim=1)
 
 
 def kl_weight(step: int, optim: OptimConfig) -> float:

@@ -168,10 +168,17 @@ class BiTraPGMM(nn.Module):
         log_pi = self._log_pi(self.prior(h), zclip(None, self.optim_defaults))
         return self._mixture(h, log_pi, self.dt, sample_feedback=False)
 
-    def most_likely(self, x: Tensor, obs_len: Tensor) -> Tensor:
-        """Mean path of the highest-weight component: (B, T, D) residual."""
+    def most_likely(self, x: Tensor, obs_len: Tensor, rule: str = "weight") -> Tensor:
+        """Mean path of one component: (B, T, D) residual. ``weight``: the highest prior weight
+        (Trajectron++'s most-likely reading, our FDE-ML); ``density``: the component whose mean end
+        point has the highest mixture density (benchmarks/gmm_most_likely.py compares them)."""
         m = self.mixture(x, obs_len)
-        best = m.log_pi.argmax(-1)
+        if rule == "weight":
+            best = m.log_pi.argmax(-1)
+        elif rule == "density":
+            best = G.densest_component(m.log_pi, m.pos_mu[:, :, -1], m.pos_cov[:, :, -1])
+        else:
+            raise ValueError(f"rule={rule!r}: expected 'weight' or 'density'")
         return m.pos_mu[torch.arange(len(best)), best]
 
     # -- training ------------------------------------------------------------------------------

@@ -86,3 +86,11 @@ def mixture_log_prob_blocks(x: Tensor, log_pi: Tensor, mu: Tensor, cov: Tensor) 
     if lp.ndim == 3:
         w = w[..., None]
     return torch.logsumexp(w + lp, dim=1)
+
+
+def densest_component(log_pi: Tensor, mu: Tensor, cov: Tensor) -> Tensor:
+    """Index (B,) of the component whose mean has the highest mixture density (a mode of the mixture,
+    unlike the highest-weight component when the weights are near-uniform): log_pi (B, C),
+    mu (B, C, 2 * nb), cov (B, C, nb, 2, 2)."""
+    density = torch.stack([mixture_log_prob_blocks(mu[:, c], log_pi, mu, cov) for c in range(mu.shape[1])], 1)
+    return density.argmax(-1)

@@ -105,9 +105,14 @@ def test_translating_the_world_translates_predictions(variant):
     np.testing.assert_allclose(b - offset, a, atol=1e-4)
 
 
-def test_goal_selected_decoding_matches_decoding_every_sample():
-    """Decoding only the sample nearest the true goal gives the official loss and its gradients."""
+@pytest.mark.parametrize("best_of_many, select", [("goal", "fp32"), ("separate", "fp32"), ("separate", "all")])
+def test_selected_decoding_matches_decoding_every_sample(best_of_many, select):
+    """Decoding only the one path the loss reaches gives the all-K loss and its gradients:
+    ``goal`` (official) takes the path of the sample nearest the true goal, ``separate`` (the
+    paper's equation) the nearest path, found by a no-gradient pass (here in fp32) or by decoding
+    all K with gradients (``all``)."""
     cfg = small_cfg("bitrap_np")
+    cfg.model.best_of_many, cfg.model.select_precision = best_of_many, select
     model = build_model(cfg.model)
     batch = random_batch(6)
 
@@ -123,14 +128,18 @@ def test_goal_selected_decoding_matches_decoding_every_sample():
         noise = torch.randn(6, cfg.model.k_train, cfg.model.latent)
         goal = model._goals(h, GaussianLatent.sample(mu_q, lv_q, noise))
         traj = model.decoder(h, goal)
-        goal_err = torch.linalg.norm(goal - batch.y[:, None, -1], dim=-1)
-        best = goal_err.argmin(1)
-        r = torch.arange(6)
-        traj_err = torch.linalg.norm(traj[r, best] - batch.y, dim=-1).sum(-1)
+        goal_err = torch.linalg.norm(goal - batch.y[:, None, -1], dim=-1)  # (B, K)
+        traj_err = torch.linalg.norm(traj - batch.y[:, None], dim=-1).sum(-1)  # (B, K)
+        if best_of_many == "goal":
+            best = goal_err.argmin(1)
+            r = torch.arange(6)
+            goal_l, traj_l = goal_err[r, best].mean(), traj_err[r, best].mean()
+        else:
+            goal_l, traj_l = goal_err.min(1).values.mean(), traj_err.min(1).values.mean()
         kl = GaussianLatent.kl(mu_q, lv_q, mu_p, lv_p).clamp(min=cfg.optim.kl_floor).mean()
         from bitrap.models.bitrap import kl_weight
 
-        return goal_err[r, best].mean() + traj_err.mean() + kl_weight(10, cfg.optim) * kl
+        return goal_l + traj_l + kl_weight(10, cfg.optim) * kl
 
     torch.manual_seed(0)
     ours = model.loss(batch, 10, cfg.optim)["loss"]
@@ -157,3 +166,17 @@ def test_separate_best_of_many_is_not_larger_than_goal_selected():
     b = model.loss(batch, 0, cfg.optim)
     assert float(b["traj"].detach()) <= float(a["traj"].detach()) + 1e-6
     torch.testing.assert_close(a["goal"], b["goal"])
+
+
+def test_separate_selection_in_bf16_stays_near_the_fp32_minimum():
+    cfg = small_cfg("bitrap_np")
+    cfg.model.best_of_many = "separate"
+    model = build_model(cfg.model)
+    batch = random_batch(32, full=True)
+    losses = {}
+    for precision in ("fp32", "bf16"):
+        cfg.model.select_precision = precision
+        torch.manual_seed(0)
+        losses[precision] = float(model.loss(batch, 0, cfg.optim)["traj"].detach())
+    # bf16 may pick a near-tied path instead of the exact minimum, never a much worse one.
+    assert losses["fp32"] - 1e-6 <= losses["bf16"] <= losses["fp32"] * 1.02

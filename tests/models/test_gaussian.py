@@ -26,3 +26,14 @@ def test_guards_keep_extreme_parameters_finite():
     mix = G.mixture_log_prob(torch.zeros(2, 2), torch.tensor([[0.0, -float("inf")]] * 2),
                              mu[:, None].expand(2, 2, 2), cov[:, None].expand(2, 2, 2, 2))
     assert torch.isfinite(mix).all()
+
+
+def test_densest_component_is_a_mode_not_the_heaviest_weight():
+    # Three equal-width components: a lone one with the largest weight, two close together.
+    mu = torch.tensor([[[5.0, 0.0], [0.0, 0.0], [0.2, 0.0]]])
+    cov = torch.eye(2).expand(1, 3, 1, 2, 2) * 0.25
+    log_pi = torch.log(torch.tensor([[0.4, 0.3, 0.3]]))
+    assert int(log_pi.argmax()) == 0
+    assert int(G.densest_component(log_pi, mu, cov)) in (1, 2)
+    # With the lone component far heavier, it is the mode again.
+    assert int(G.densest_component(torch.log(torch.tensor([[0.9, 0.05, 0.05]])), mu, cov)) == 0

@@ -2,6 +2,7 @@
 
 import math
 
+import pytest
 import torch
 
 from bitrap.config import Config
@@ -80,7 +81,10 @@ def test_most_likely_path_and_zclip_ramp():
     bt = batch()
     with torch.no_grad():
         path = model.most_likely(bt.x, bt.obs_len)
-    assert path.shape == (6, 12, 2)
+        mode = model.most_likely(bt.x, bt.obs_len, rule="density")
+    assert path.shape == mode.shape == (6, 12, 2)
+    with pytest.raises(ValueError, match="rule"):
+        model.most_likely(bt.x, bt.obs_len, rule="mean")
     assert 0.05 <= zclip(0, cfg.optim) < 0.1 and zclip(10_000, cfg.optim) > 4.99
 
 
