@@ -66,6 +66,7 @@ def resolve_checkpoint(source: str | os.PathLike, name: str = "best") -> Path:
 
 
 def read_meta(weights: Path) -> dict:
+    """The JSON sidecar of a safetensors checkpoint (config, epoch, step, metrics)."""
     try:
         return json.loads(weights.with_suffix(".json").read_text())
     except json.JSONDecodeError as e:

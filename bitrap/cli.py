@@ -34,7 +34,7 @@ def _parser() -> argparse.ArgumentParser:
 
     t = add("train", "train a model from a YAML config")
     t.add_argument("config", help="YAML config (configs/...)")
-    t.add_argument("--out", required=True, help="run directory to write")
+    t.add_argument("--out", help="run directory to write (required unless --print-config)")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override, repeatable")
     t.add_argument("--max-epochs", type=int, help="shorthand for --set optim.epochs=N")
     t.add_argument("--data-root", help="data root (default: $BITRAP_DATA)")
@@ -62,18 +62,19 @@ def _parser() -> argparse.ArgumentParser:
     r = add("reproduce", "train and evaluate a paper setting on every scene, write docs/results.md")
     r.add_argument("benchmark", choices=["eth_ucy", "jaad", "pie"])
     r.add_argument("--model", default="bitrap_np",
-                   help="setting = configs/<benchmark>/<model>.yaml: eth_ucy: bitrap_np, bitrap_gmm, "
-                        "bitrap_gmm_nobiloss, trap_np, bitrap_d; jaad / pie: bitrap_np, bitrap_gmm, bitrap_d, lstm")
+                   help="setting = configs/<benchmark>/<model>.yaml: eth_ucy: bitrap_np, bitrap_np_separate, "
+                        "bitrap_gmm, bitrap_gmm_nobiloss, trap_np, bitrap_d; jaad / pie: bitrap_np, bitrap_gmm, "
+                        "bitrap_d, lstm")
     r.add_argument("--nll", action="store_true", help="also KDE-NLL from 2000 samples per agent")
     r.add_argument("--nll-max-agents", type=int, help="per scene, NLL on every n-th test window so that at "
-                   "most this many are scored (default: all)")
+                   "most this many are scored (default: all on eth_ucy, 1000 on jaad / pie)")
     r.add_argument("--nll-precision", choices=["fp32", "bf16"],
                    help="sampling precision for the NLL samples only (default: the run's)")
     r.add_argument("--protocol", default="honest", choices=["honest", "legacy"])
     r.add_argument("--seeds", default="0", help="comma-separated seeds")
     r.add_argument("--scenes", default="eth,hotel,univ,zara1,zara2")
     r.add_argument("--out", default="runs/reproduce")
-    r.add_argument("--config", help="config YAML (default configs/eth_ucy/<model>.yaml)")
+    r.add_argument("--config", help="config YAML (default configs/<benchmark>/<model>.yaml)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     r.add_argument("--max-epochs", type=int)
     r.add_argument("--results", default="docs/results.md", help="results document to update")
@@ -169,6 +170,8 @@ def _train(a) -> int:
 
         print(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
         return 0
+    if not a.out:
+        raise ValueError("--out DIR is required (the run directory to write)")
     res = fit(cfg, a.out, resume=a.resume, progress=not a.no_progress)
     if int(os.environ.get("RANK", "0")) == 0:
         print(f"best epoch {res.best_epoch}: val {json.dumps(res.best_val)}; {res.seconds:.0f} s; run in {res.run_dir}")
@@ -202,6 +205,12 @@ def _reproduce(a) -> int:
     seeds = tuple(int(s) for s in a.seeds.split(","))
     if a.benchmark in ("jaad", "pie"):
         from bitrap.reproduce import reproduce_boxes
+
+        unused = [opt for opt, given in (("--protocol", a.protocol != "honest"),
+                                         ("--scenes", a.scenes != "eth,hotel,univ,zara1,zara2"),
+                                         ("--nll-precision", a.nll_precision is not None)) if given]
+        if unused:
+            raise ValueError(f"{', '.join(unused)}: only for eth_ucy, not {a.benchmark}")
 
         reproduce_boxes(a.benchmark, a.model, seeds, a.out, a.config, overrides, a.results, a.device, command,
                         progress=not a.no_progress, nll=a.nll, nll_max_agents=a.nll_max_agents or 1000)
@@ -301,6 +310,7 @@ def _data(a) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``bitrap`` command; returns the exit status (2 on bad input)."""
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     for h in logging.getLogger().handlers:  # run logs go to <run>/log.txt; the console gets warnings
         h.setLevel(logging.WARNING)

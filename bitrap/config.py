@@ -22,6 +22,7 @@ class ConfigError(ValueError):
 
 @dataclass
 class DataConfig:
+    """Where the windows come from and how they are cut (data.* keys)."""
     source: str = "eth_ucy"  # eth_ucy | simulator | jaad | pie | csv (your own frame,agent,x,y files)
     root: str | None = None  # data root (folder holding eth_ucy/); None -> $BITRAP_DATA
     scene: str = "eth"  # ETH-UCY held-out test scene: eth | hotel | univ | zara1 | zara2 | all (no test)
@@ -37,6 +38,7 @@ class DataConfig:
 
 @dataclass
 class ModelConfig:
+    """Architecture and training-loss choices (model.* keys); ``variant`` picks the model."""
     variant: str = "bitrap_np"  # bitrap_np | bitrap_gmm | bitrap_d | trap_np | lstm (baseline)
     input_dim: int = 6  # position, velocity, acceleration
     output_dim: int = 2
@@ -51,7 +53,8 @@ class ModelConfig:
     # separate: minimum goal error and minimum path error taken independently (the paper's equation)
     select_precision: str = "bf16"  # separate only: precision of the no-gradient pass that finds each
     # agent's best path (fp32 | bf16; the loss and its gradients are in run.precision), or "all":
-    # decode all K paths with gradients (the official code's way; same loss, ~4x the step time)
+    # decode all K paths with gradients (the official code's way; same loss, several times the step time:
+    # docs/benchmarks.md)
     components: int = 25  # GMM only: categorical latent size (official: 25)
     bi_loss: bool = True  # GMM only: add the backward NLL (False = the paper's "without bi-loss" ablation)
     mi_weight: float = 1.0  # GMM only: weight of the batch mutual information subtracted from the loss
@@ -59,6 +62,7 @@ class ModelConfig:
 
 @dataclass
 class OptimConfig:
+    """Optimiser, schedule and loss weights (optim.* keys)."""
     lr: float = 1e-3
     lr_decay: float = 0.999  # exponential decay per iteration
     batch_size: int = 128
@@ -76,6 +80,7 @@ class OptimConfig:
 
 @dataclass
 class RunConfig:
+    """Seed, device, precision and checkpoint choice (run.* keys)."""
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     precision: str = "fp32"  # fp32 | bf16 (autocast for the matrix products)
@@ -87,16 +92,19 @@ class RunConfig:
 
 @dataclass
 class Config:
+    """A run's full configuration; saved as config.yaml next to its checkpoints."""
     data: DataConfig = field(default_factory=DataConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     run: RunConfig = field(default_factory=RunConfig)
 
     def to_dict(self) -> dict:
+        """Plain nested dict (tuples as lists), as written to YAML."""
         return _plain(dataclasses.asdict(self))
 
     @classmethod
     def from_dict(cls, d: dict, origin: str = "<dict>") -> Config:
+        """Defaults overlaid with ``d``; unknown keys and wrong types raise ConfigError naming ``origin``."""
         cfg = cls()
         errors: list[str] = []
         _merge(cfg, d, "", origin, errors)
@@ -106,6 +114,7 @@ class Config:
         return cfg
 
     def validate(self) -> None:
+        """Raise ConfigError listing every field whose value is out of range."""
         checks = [
             (self.data.source in ("eth_ucy", "simulator", "jaad", "pie", "csv"), "data.source", self.data.source,
              "eth_ucy | simulator | jaad | pie | csv"),
@@ -230,4 +239,5 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
 
 
 def save_config(cfg: Config, path: Path) -> None:
+    """Write the resolved config as YAML."""
     path.write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))

@@ -196,6 +196,7 @@ def curves(labels: np.ndarray, scores: np.ndarray, thresholds: np.ndarray = THRE
 # -- the simulation -------------------------------------------------------------------------------
 @dataclass
 class NavScene:
+    """One simulation scene: the robot's window index and its neighbours' window indices."""
     robot: int  # window index of the robot
     neighbours: np.ndarray  # window indices of its neighbours
 

@@ -62,7 +62,9 @@ class Predictor:
              precision: str | None = None) -> Predictor:
         """From a shipped model's name (``eth-ucy-np``, ``eth-ucy-gmm``), a run directory or a
         ``.safetensors`` checkpoint (with its ``.json`` sidecar). ``precision`` (fp32 | bf16)
-        overrides the run's for sampling; bf16 is about 2.5x faster on CPUs with bf16 matrix units."""
+        overrides the run's for sampling; bf16 is ~2x faster for large batches (1 x 2000 samples,
+        50-agent updates) on CPUs with bf16 matrix units, and no faster for single small calls
+        (docs/benchmarks.md)."""
         model, cfg, meta = load_model(source, checkpoint)
         if cfg.data.protocol != "honest":
             log.warning("%s was trained with data.protocol=%r, whose inputs read future positions; its "
@@ -72,6 +74,7 @@ class Predictor:
 
     @property
     def t_obs(self) -> int:
+        """Observed steps the model takes."""
         return self.cfg.data.t_obs
 
     @property
@@ -203,6 +206,7 @@ class OnlinePredictor:
 
     @property
     def agents(self) -> list:
+        """Ids of the agents currently tracked."""
         return list(self._tracks)
 
     def update(self, frame_time: float, detections: dict) -> PredictionResult:

@@ -38,6 +38,7 @@ RESUMABLE_CHANGES = {"optim.epochs", "run.device", "run.threads", "data.root", "
 
 @dataclass
 class RunResult:
+    """What :func:`fit` returns: the run directory, best epoch and its validation metrics."""
     run_dir: Path
     best_epoch: int
     best_val: dict

@@ -74,6 +74,12 @@ def test_cli_train_eval(tmp_path, tiny_overrides, capsys):
     assert main(["train", "configs/eth_ucy/bitrap_np.yaml", "--out", str(tmp_path / "x"),
                  "--set", "optim.lr=fast"]) == 2
     assert "optim.lr='fast': expected float" in capsys.readouterr().err
+    assert main(["train", "configs/eth_ucy/bitrap_np.yaml", "--print-config"]) == 0
+    assert "variant: bitrap_np" in capsys.readouterr().out
+    assert main(["train", "configs/eth_ucy/bitrap_np.yaml"]) == 2
+    assert "--out DIR is required" in capsys.readouterr().err
+    assert main(["reproduce", "jaad", "--protocol", "legacy", "--out", str(tmp_path / "r")]) == 2
+    assert "--protocol: only for eth_ucy" in capsys.readouterr().err
 
 
 def test_cli_legacy_protocol_is_kept_by_eval(tmp_path, tiny_overrides):

@@ -92,6 +92,7 @@ class TrajBatch:
     dt: float  # seconds per step
 
     def to(self, device: torch.device | str) -> TrajBatch:
+        """The same batch with every tensor on ``device``."""
         return TrajBatch(self.x.to(device), self.y.to(device), self.obs_len.to(device),
                          self.last_pos.to(device), self.dt)
 

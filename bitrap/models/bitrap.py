@@ -53,6 +53,7 @@ class BiTraP(nn.Module):
 
     @property
     def latent_dim(self) -> int:
+        """Size of the latent noise per sample (0 for the deterministic variant)."""
         return self.cfg.latent if self.stochastic else 0
 
     def _goals(self, h: Tensor, z: Tensor | None) -> Tensor:

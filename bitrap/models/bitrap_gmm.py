@@ -80,6 +80,7 @@ class BiTraPGMM(nn.Module):
 
     @property
     def latent_dim(self) -> int:
+        """0: the GMM draws its noise inside ``forward`` (or takes it as the ``noise`` tuple)."""
         return 0  # noise is drawn inside (component, goal and velocity draws); see forward
 
     # -- shared pieces -------------------------------------------------------------------------

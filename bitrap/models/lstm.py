@@ -16,6 +16,7 @@ from bitrap.models.parts import final_state
 
 
 class LSTMEncoderDecoder(nn.Module):
+    """Baseline: LSTM encoder, LSTM decoder rolled on its own outputs, L2 loss; one path per agent."""
     stochastic = False
     latent_dim = 0
 
@@ -43,6 +44,7 @@ class LSTMEncoderDecoder(nn.Module):
         return Prediction(goal=traj[:, :, -1], traj=traj)
 
     def loss(self, batch: TrajBatch, step: int, optim: OptimConfig) -> dict[str, Tensor]:
+        """Summed per-step L2 between the decoded path and the truth."""
         traj = self(batch.x, batch.obs_len).traj[:, 0]
         l2 = torch.linalg.norm(traj - batch.y, dim=-1).sum(-1).mean()
         return {"loss": l2, "traj": l2}

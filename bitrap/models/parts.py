@@ -34,6 +34,7 @@ class Encoder(nn.Module):
         self.gru = nn.GRU(hidden, hidden, batch_first=True)
 
     def forward(self, x: Tensor, obs_len: Tensor) -> Tensor:
+        """x (B, T_obs, D) left-padded, obs_len (B,) -> h (B, H)."""
         return final_state(self.gru, F.relu(self.embed(x)), obs_len)[0]
 
 
@@ -65,6 +66,7 @@ class FutureEncoder(nn.Module):
         self.dropout = nn.Dropout(dropout)
 
     def forward(self, y: Tensor, h: Tensor) -> Tensor:
+        """y (B, T, 2) scaled future, h (B, H) -> code (B, 2 * future_hidden)."""
         h0 = self.init(h)[None].expand(2, -1, -1).contiguous()
         _, hn = self.gru(y, h0)  # hn: (2, B, F)
         return self.dropout(torch.cat([hn[0], hn[1]], dim=-1))
@@ -80,10 +82,12 @@ class GaussianLatent(nn.Module):
         self.posterior = mlp([hidden + cond, *mlp_sizes, 2 * latent])
 
     def prior_params(self, h: Tensor) -> tuple[Tensor, Tensor]:
+        """p(z|x): mean and log-variance, each (B, Z)."""
         mu, logvar = self.prior(h).chunk(2, dim=-1)
         return mu, logvar
 
     def posterior_params(self, h: Tensor, fut_code: Tensor) -> tuple[Tensor, Tensor]:
+        """q(z|x, y): mean and log-variance, each (B, Z)."""
         mu, logvar = self.posterior(torch.cat([h, fut_code], dim=-1)).chunk(2, dim=-1)
         return mu, logvar
 
@@ -159,6 +163,7 @@ class BidirectionalDecoder(nn.Module):
         return outs[::-1]
 
     def forward(self, h: Tensor, goal: Tensor) -> Tensor:
+        """h (B, H), goal (B, K, 2) residual -> way-points (B, K, T, 2) residual."""
         b, k, d = goal.shape
         if not self.backward:
             return self._forward_only(h, goal)
