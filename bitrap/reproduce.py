@@ -306,7 +306,7 @@ def box_table_markdown(benchmark: str, rows: list[dict]) -> str:
              "models (minimum of the window's averaged error), then the mean over windows. NLL: KDE-NLL of the "
              "4-d pixel box from 2000 samples per window, averaged over the 45 steps, clipped at -20."]
     if strided:
-        notes.append("\\* NLL on a regular subsample of the test windows: " + "; ".join(strided) + ".")
+        notes += ["", "\\* NLL on a regular subsample of the test windows: " + "; ".join(strided) + "."]
     return "\n".join(lines + notes)
 
 
