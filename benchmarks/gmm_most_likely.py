@@ -28,19 +28,28 @@ from bitrap.models import gaussian as G
 RUNS = "runs/reproduce/eth_ucy/bitrap_gmm-honest/seed0"
 MAX_WINDOWS = 2000
 
+
+def scene_test_windows(run_dir: str):
+    """(model in eval mode, subsampled test windows, their batch), or None if the run is missing."""
+    try:
+        model, cfg, _ = load_model(run_dir)
+    except FileNotFoundError as err:
+        print(f"{run_dir}: skipped ({err})", file=sys.stderr)
+        return None
+    model.eval()
+    w = load_split(cfg.data, "test", seed=cfg.run.seed)
+    w = w.subset(np.arange(0, len(w), -(-len(w) // MAX_WINDOWS)))
+    return model, w, w.batch(slice(0, len(w)), "cpu")
+
+
 torch.set_num_threads(2)
 print("scene | windows scored | prior entropy | top weight | FDE top weight | FDE density mode | "
       "FDE mixture mean | FDE oracle component | FDE constant velocity | length ratio (top weight)")
 for scene in ("eth", "hotel", "univ", "zara1", "zara2"):
-    try:
-        model, cfg, _ = load_model(f"{RUNS}/{scene}")
-    except FileNotFoundError as err:
-        print(f"{scene}: skipped ({err})", file=sys.stderr)
+    loaded = scene_test_windows(f"{RUNS}/{scene}")
+    if loaded is None:
         continue
-    model.eval()
-    w = load_split(cfg.data, "test", seed=cfg.run.seed)
-    w = w.subset(np.arange(0, len(w), -(-len(w) // MAX_WINDOWS)))
-    b = w.batch(slice(0, len(w)), "cpu")
+    model, w, b = loaded
     with torch.no_grad():
         m = model.mixture(b.x, b.obs_len)
     truth = torch.as_tensor(w.fut[:, -1]).float() - b.last_pos.float()  # (N, 2) residual end point
@@ -64,15 +73,10 @@ for scene in ("eth", "hotel", "univ", "zara1", "zara2"):
 # The same length ratio for BiTraP-NP (mean of 200 samples), to tell a GMM-head effect from a data one.
 print("\nBiTraP-NP (honest, seed 0) | windows scored | length ratio (mean of 200 samples) | FDE of that mean")
 for scene in ("eth", "hotel", "univ", "zara1", "zara2"):
-    try:
-        model, cfg, _ = load_model(f"runs/reproduce/eth_ucy/bitrap_np-honest/seed0/{scene}")
-    except FileNotFoundError as err:
-        print(f"{scene}: skipped ({err})", file=sys.stderr)
+    loaded = scene_test_windows(f"runs/reproduce/eth_ucy/bitrap_np-honest/seed0/{scene}")
+    if loaded is None:
         continue
-    model.eval()
-    w = load_split(cfg.data, "test", seed=cfg.run.seed)
-    w = w.subset(np.arange(0, len(w), -(-len(w) // MAX_WINDOWS)))
-    b = w.batch(slice(0, len(w)), "cpu")
+    model, w, b = loaded
     truth = torch.as_tensor(w.fut[:, -1]).float() - b.last_pos.float()
     with torch.no_grad():
         mean_end = model(b.x, b.obs_len, samples=200, generator=torch.Generator().manual_seed(0)).traj[:, :, -1].mean(1)
