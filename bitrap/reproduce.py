@@ -58,7 +58,6 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
     the scene has more than ``nll_max_agents`` (see :func:`bitrap.evaluate.evaluate_run`), sampled
     in ``nll_precision`` (default: the run's; best-of-20 always uses the run's precision).
     """
-    nll_kw = dict(nll_max_agents=nll_max_agents)
     config = Path(config) if config else Path("configs/eth_ucy") / f"{model}.yaml"
     command = command or "bitrap reproduce eth_ucy " + shlex.join(
         ["--model", model, "--protocol", protocol, "--seeds", ",".join(map(str, seeds))])
@@ -71,9 +70,7 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
                 report = json.loads(report_path.read_text())
                 log.info("%s: done already (%s)", scene, report_path)
                 if nll and "anll" not in report:  # trained and scored before: add the NLL only
-                    extra = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device, nll=True,
-                                         progress=progress, precision=nll_precision, **nll_kw)
-                    report.update({k: v for k, v in extra.items() if "nll" in k})
+                    _add_nll(report, run_dir, seed, device, progress, nll_precision, nll_max_agents)
                     report["commands"] = [*report.get("commands", []), command]
                     report_path.write_text(json.dumps(report, indent=2))
             else:
@@ -83,11 +80,10 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
                 fit(cfg, run_dir, resume=True, progress=progress)
                 report = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device,
                                       report=None, save_samples=run_dir / "test_samples.npz",
-                                      progress=progress, nll=nll and nll_precision is None, **nll_kw)
+                                      progress=progress, nll=nll and nll_precision is None,
+                                      nll_max_agents=nll_max_agents)
                 if nll and nll_precision is not None:  # best-of-20 in the run's precision, NLL in nll_precision
-                    extra = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device, nll=True,
-                                         progress=progress, precision=nll_precision, **nll_kw)
-                    report.update({k: v for k, v in extra.items() if "nll" in k})
+                    _add_nll(report, run_dir, seed, device, progress, nll_precision, nll_max_agents)
                 report["train_seconds"] = round(training_seconds(run_dir), 1)
                 report["commands"] = [command]
                 report_path.write_text(json.dumps(report, indent=2))
@@ -109,6 +105,14 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
         commands = sorted({c for r in table_rows for c in r.get("commands", [])}) or [command]
         write_table(Path(results), model, protocol, table_rows, "`, `".join(commands))
     return rows
+
+
+def _add_nll(report: dict, run_dir: Path, seed: int, device: str, progress: bool, precision: str | None,
+             max_agents: int | None) -> None:
+    """Score KDE-NLL on the test split (sampled in ``precision``) and put its keys into ``report``."""
+    extra = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device, nll=True, progress=progress,
+                         precision=precision, nll_max_agents=max_agents)
+    report.update({k: v for k, v in extra.items() if "nll" in k})
 
 
 def nll_figures(out: Path, protocol: str, folder: Path) -> list[Path]:

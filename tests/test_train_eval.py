@@ -98,3 +98,17 @@ def test_plot_run_writes_pngs(tmp_path, tiny_overrides, variant):
                            "optim.epochs=1"]), run, progress=False)
     paths = plot_run(run, "test", tmp_path / "plots", agents=2, samples=5)
     assert len(paths) == 2 and all(p.suffix == ".png" and p.stat().st_size > 10_000 for p in paths)
+
+
+def test_reproduce_adds_nll_in_its_own_precision_and_writes_the_table(tmp_path, tiny_overrides):
+    from bitrap.reproduce import reproduce_eth_ucy
+
+    results = tmp_path / "results.md"
+    kw = dict(model="bitrap_np", config="configs/eth_ucy/bitrap_np.yaml", overrides=[*tiny_overrides, "optim.epochs=1"],
+              scenes=("hotel",), out=tmp_path / "runs", results=results, progress=False, nll=True,
+              nll_max_agents=20, nll_precision="bf16")
+    (row,) = reproduce_eth_ucy(**kw)
+    assert {"anll", "fnll", "nll_per_step"} <= set(row) and row["nll_agents"] <= 20
+    assert "| hotel | 0 |" in results.read_text() and "ANLL" in results.read_text()
+    (again,) = reproduce_eth_ucy(**kw)  # resumes: nothing retrained, the same report
+    assert again["ade"] == row["ade"] and again["anll"] == row["anll"]

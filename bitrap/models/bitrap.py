@@ -95,30 +95,23 @@ class BiTraP(nn.Module):
         noise = torch.randn(b, self.cfg.k_train, self.cfg.latent, device=h.device, dtype=h.dtype)
         goal = self._goals(h, self.latent.sample(mu_q, logvar_q, noise))  # (B, K, 2)
         goal_err = torch.linalg.norm(goal - y[:, None, -1], dim=-1)  # (B, K)
-        if self.cfg.best_of_many == "goal":
-            # The path loss is taken at the sample nearest the true goal, so only that sample's
-            # path gets a gradient: decoding it alone gives the same loss and gradients, K times cheaper.
-            best = goal_err.detach().argmin(dim=1)
-            sel = goal[torch.arange(b), best][:, None]  # (B, 1, 2)
-            traj_l = torch.linalg.norm(self.decoder(h, sel)[:, 0] - y, dim=-1).sum(-1).mean()
-            goal_l = goal_err[torch.arange(b), best].mean()
-        elif self.cfg.select_precision == "all":  # decode all K with gradients (the official cost)
+        if self.cfg.best_of_many == "separate" and self.cfg.select_precision == "all":
+            # Decode all K with gradients (the official cost).
             traj_err = torch.linalg.norm(self.decoder(h, goal) - y[:, None], dim=-1).sum(-1)  # (B, K)
             traj_l = traj_err.min(dim=1).values.mean()
-            goal_l = goal_err.min(dim=1).values.mean()
         else:
-            # min over K of the path error only reaches the best path, so find it without a graph
-            # (all K paths, cheap in bf16), then decode that one path with gradients.
-            best = self.best_paths(h, goal, y)
-            sel = goal[torch.arange(b), best][:, None]
+            # The path loss reaches one path per agent: the goal-nearest sample's ("goal", official) or
+            # the nearest path ("separate", found without a graph, cheap in bf16). Decoding only that
+            # path gives the same loss and gradients as decoding all K, K times cheaper.
+            best = goal_err.detach().argmin(dim=1) if self.cfg.best_of_many == "goal" else self.best_paths(h, goal, y)
+            sel = goal[torch.arange(b), best][:, None]  # (B, 1, 2)
             traj_l = torch.linalg.norm(self.decoder(h, sel)[:, 0] - y, dim=-1).sum(-1).mean()
-            goal_l = goal_err.min(dim=1).values.mean()
+        goal_l = goal_err.min(dim=1).values.mean()
         kl = GaussianLatent.kl(mu_q.float(), logvar_q.float(), mu_p.float(), logvar_p.float())
         kl = kl.clamp(min=optim.kl_floor).mean()
         kl_w = kl_weight(step, optim)
         return {"loss": goal_l + traj_l + kl_w * kl, "goal": goal_l, "traj": traj_l, "kl": kl,
                 "kl_weight": torch.tensor(kl_w)}
-
 
     @torch.no_grad()
     def best_paths(self, h: Tensor, goal: Tensor, y: Tensor) -> Tensor:
