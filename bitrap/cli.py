@@ -36,7 +36,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("config", help="YAML config (configs/...)")
     t.add_argument("--out", help="run directory to write (required unless --print-config)")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override, repeatable")
-    t.add_argument("--max-epochs", type=int, help="shorthand for --set optim.epochs=N")
+    t.add_argument("--max-epochs", type=int, help="shorthand for --set optim.epochs=N --set optim.min_steps=0")
     t.add_argument("--data-root", help="data root (default: $BITRAP_DATA)")
     t.add_argument("--device", help="auto | cpu | cuda | cuda:N (default: the config's run.device)")
     t.add_argument("--resume", action="store_true", help="continue from the run's last checkpoint")
@@ -159,7 +159,7 @@ def _train(a) -> int:
 
     overrides = list(a.set)
     if a.max_epochs is not None:
-        overrides.append(f"optim.epochs={a.max_epochs}")
+        overrides += [f"optim.epochs={a.max_epochs}", "optim.min_steps=0"]
     if a.data_root:
         overrides.append(f"data.root={a.data_root}")
     if a.device:
@@ -200,7 +200,7 @@ def _reproduce(a) -> int:
 
     overrides = list(a.set)
     if a.max_epochs is not None:
-        overrides.append(f"optim.epochs={a.max_epochs}")
+        overrides += [f"optim.epochs={a.max_epochs}", "optim.min_steps=0"]
     command = "bitrap " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("bitrap") else None
     seeds = tuple(int(s) for s in a.seeds.split(","))
     if a.benchmark in ("jaad", "pie"):

@@ -67,6 +67,7 @@ class OptimConfig:
     lr_decay: float = 0.999  # exponential decay per iteration
     batch_size: int = 128
     epochs: int = 50
+    min_steps: int = 0  # at least this many iterations: epochs grow to ceil(min_steps / batches per epoch)
     grad_clip: float = 1.0  # clip gradients by value
     kl_max: float = 100.0  # KL weight: sigmoid ramp 0 -> kl_max ...
     kl_center: int = 400  # ... centred at this iteration ...

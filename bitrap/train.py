@@ -22,7 +22,7 @@ import torch
 from tqdm import tqdm
 
 from bitrap.checkpoint import load_optimizer_state, read_meta, resolve_checkpoint, save_checkpoint
-from bitrap.config import Config, ConfigError, save_config
+from bitrap.config import Config, ConfigError, OptimConfig, save_config
 from bitrap.data import TrajWindows, load_split
 from bitrap.device import autocast, resolve_device
 from bitrap.evaluate import sample_futures
@@ -33,7 +33,7 @@ log = logging.getLogger("bitrap.train")
 
 ROTATION_ANGLES = 24  # training rotations are multiples of 360/24 = 15 degrees (PROTOCOLS.md)
 # Keys that may differ between a run and its --resume (everything else must match the saved config).
-RESUMABLE_CHANGES = {"optim.epochs", "run.device", "run.threads", "data.root", "run.max_steps"}
+RESUMABLE_CHANGES = {"optim.epochs", "optim.min_steps", "run.device", "run.threads", "data.root", "run.max_steps"}
 
 
 @dataclass
@@ -129,6 +129,11 @@ def _rank_checksums(model: torch.nn.Module, world: int) -> list[list[float]]:
     return [e.flatten().tolist() for e in every]
 
 
+def epochs_to_run(optim: OptimConfig, batches_per_epoch: int) -> int:
+    """``optim.epochs``, raised so that training takes at least ``optim.min_steps`` iterations."""
+    return max(optim.epochs, math.ceil(optim.min_steps / max(batches_per_epoch, 1)))
+
+
 def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
     t_start = time.perf_counter()
     if cfg.run.threads > 0:
@@ -182,15 +187,19 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
              len(val), sum(p.numel() for p in model.parameters()), device)
     commit = _git_commit()
     n_batches = math.ceil(len(train) / cfg.optim.batch_size)
+    n_epochs = epochs_to_run(cfg.optim, n_batches)
+    if n_epochs > cfg.optim.epochs:
+        log.info("optim.min_steps=%d: %d epochs of %d steps instead of %d", cfg.optim.min_steps, n_epochs,
+                 n_batches, cfg.optim.epochs)
     epoch = start_epoch - 1
-    for epoch in range(start_epoch, cfg.optim.epochs):
+    for epoch in range(start_epoch, n_epochs):
         model.train()
         gen = torch.Generator().manual_seed(cfg.run.seed * 100_003 + epoch)  # same on every rank
         torch.manual_seed(cfg.run.seed * 100_003 + epoch + 7919 * rank)  # latent noise, dropout: per rank
         order = torch.randperm(len(train), generator=gen).numpy()
         sums: dict[str, float] = {}
         t0 = time.perf_counter()
-        bar = tqdm(range(n_batches), desc=f"epoch {epoch + 1}/{cfg.optim.epochs}", unit="it",
+        bar = tqdm(range(n_batches), desc=f"epoch {epoch + 1}/{n_epochs}", unit="it",
                    disable=not progress, leave=False)
         for i in bar:
             # The global batch, then this rank's share of it (the whole batch without torchrun).
@@ -248,7 +257,7 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
         log.info("epoch %d: train loss %.4f, val ADE %.4f FDE %.4f (best epoch %d), %.0f ms/step", epoch,
                  record["train_loss"], val_metrics["ade"], val_metrics["fde"], best_epoch, record["ms_per_step"])
         if progress:
-            tqdm.write(f"epoch {epoch + 1}/{cfg.optim.epochs}: loss {record['train_loss']:.3f}  "
+            tqdm.write(f"epoch {epoch + 1}/{n_epochs}: loss {record['train_loss']:.3f}  "
                        f"val ADE {val_metrics['ade']:.3f} FDE {val_metrics['fde']:.3f}  "
                        f"({record['ms_per_step']:.0f} ms/step)")
         if cfg.run.max_steps and step >= cfg.run.max_steps:

@@ -112,3 +112,24 @@ def test_reproduce_adds_nll_in_its_own_precision_and_writes_the_table(tmp_path, 
     assert "| hotel | 0 |" in results.read_text() and "ANLL" in results.read_text()
     (again,) = reproduce_eth_ucy(**kw)  # resumes: nothing retrained, the same report
     assert again["ade"] == row["ade"] and again["anll"] == row["anll"]
+
+
+def test_min_steps_lengthens_short_epochs_and_max_epochs_cancels_it(tmp_path, tiny_overrides, capsys):
+    from bitrap.config import OptimConfig
+    from bitrap.train import epochs_to_run
+
+    assert epochs_to_run(OptimConfig(epochs=12, min_steps=3000), 109) == 28  # ETH-UCY univ
+    assert epochs_to_run(OptimConfig(epochs=12, min_steps=3000), 259) == 12  # zara2: unchanged
+    assert epochs_to_run(OptimConfig(epochs=12), 10) == 12
+    fit(load_config(None, [*tiny_overrides, "optim.epochs=1"]), tmp_path / "one", progress=False)
+    steps_per_epoch = json.loads((tmp_path / "one/metrics.jsonl").read_text())["step"]
+    cfg = load_config(None, [*tiny_overrides, "optim.epochs=1", f"optim.min_steps={2 * steps_per_epoch + 1}"])
+    fit(cfg, tmp_path / "three", progress=False)
+    assert [json.loads(x)["epoch"] for x in (tmp_path / "three/metrics.jsonl").read_text().splitlines()] == [0, 1, 2]
+    # --max-epochs means what it says, whatever min_steps the YAML sets
+    import yaml
+
+    capsys.readouterr()
+    main(["train", "configs/eth_ucy/bitrap_np.yaml", "--max-epochs", "1", "--print-config"])
+    optim = yaml.safe_load(capsys.readouterr().out)["optim"]
+    assert optim["epochs"] == 1 and optim["min_steps"] == 0

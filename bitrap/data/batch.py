@@ -16,8 +16,34 @@ from torch import Tensor
 from bitrap.data.features import normalised_inputs
 
 
+class WindowsLike:
+    """Shared by the window types: an ``obs`` (N, T_obs, ...) and ``fut`` (N, T_fut, ...) array."""
+
+    obs: np.ndarray
+    fut: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    @property
+    def t_obs(self) -> int:
+        return self.obs.shape[1]
+
+    @property
+    def t_fut(self) -> int:
+        return self.fut.shape[1]
+
+
+def check_rows(windows: WindowsLike, names: tuple[str, ...]) -> None:
+    """Every per-window field must have one row per observed window; else a ValueError naming it."""
+    n = len(windows.obs)
+    for name in names:
+        if len(getattr(windows, name)) != n:
+            raise ValueError(f"{type(windows).__name__}.{name} has {len(getattr(windows, name))} rows, obs has {n}")
+
+
 @dataclass
-class TrajWindows:
+class TrajWindows(WindowsLike):
     """All windows of one split (N windows).
 
     Positions are in the source's world frame and unit (metres for bird's-eye data). Padded
@@ -35,21 +61,7 @@ class TrajWindows:
     meta: dict = field(default_factory=dict)  # free-form provenance (protocol, data root, counts)
 
     def __post_init__(self) -> None:
-        n = len(self.obs)
-        for name in ("fut", "feat", "obs_len", "file", "agent_id", "frame"):
-            if len(getattr(self, name)) != n:
-                raise ValueError(f"TrajWindows.{name} has {len(getattr(self, name))} rows, obs has {n}")
-
-    def __len__(self) -> int:
-        return len(self.obs)
-
-    @property
-    def t_obs(self) -> int:
-        return self.obs.shape[1]
-
-    @property
-    def t_fut(self) -> int:
-        return self.fut.shape[1]
+        check_rows(self, ("fut", "feat", "obs_len", "file", "agent_id", "frame"))
 
     def subset(self, index: np.ndarray) -> TrajWindows:
         """The windows at ``index`` (an integer or boolean array), as a new TrajWindows."""

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bitrap.data.batch import WindowsLike, check_rows
 from bitrap.data.eth_ucy import DataFormatError
 
 # Protocol constants, from ../shared/PROTOCOLS.md ("JAAD (and PIE, same interface)") and the data READMEs.
@@ -62,7 +63,7 @@ class BoxTrack:
 
 
 @dataclass
-class BoxWindows:
+class BoxWindows(WindowsLike):
     """All prediction windows of one split (N windows), boxes in pixels."""
 
     obs: np.ndarray  # (N, T_obs, 4) float32; observed boxes x1, y1, x2, y2, pixels
@@ -75,21 +76,7 @@ class BoxWindows:
     meta: dict = field(default_factory=dict)  # provenance and counts (source, split, skipped boxes/tracks, ...)
 
     def __post_init__(self) -> None:
-        n = len(self.obs)
-        for name in ("fut", "occlusion", "video", "ped_id", "frame"):
-            if len(getattr(self, name)) != n:
-                raise ValueError(f"BoxWindows.{name} has {len(getattr(self, name))} rows, obs has {n}")
-
-    def __len__(self) -> int:
-        return len(self.obs)
-
-    @property
-    def t_obs(self) -> int:
-        return self.obs.shape[1]
-
-    @property
-    def t_fut(self) -> int:
-        return self.fut.shape[1]
+        check_rows(self, ("fut", "occlusion", "video", "ped_id", "frame"))
 
     def subset(self, index: np.ndarray | slice) -> BoxWindows:
         """The windows at ``index`` (an integer or boolean array, or a slice), as a new BoxWindows."""

@@ -26,7 +26,8 @@ optim:
   batch_size: 128
   # The official 50 epochs are not needed: with lr decaying 0.999 per step the rate is 3e-5
   # after ~3500 steps (12 epochs of ~290 steps) and validation ADE has stopped moving by then
-  # (metrics.jsonl of the reproduce runs; docs/results.md).
+  # (metrics.jsonl of the reproduce runs; docs/results.md). No optim.min_steps here: the GMM
+  # tables were trained before it existed (univ: 12 epochs of 109 steps; see docs/results.md).
   epochs: 12
   grad_clip: 1.0
   kl_max: 100.0

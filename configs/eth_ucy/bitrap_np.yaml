@@ -26,8 +26,10 @@ optim:
   batch_size: 128
   # The official 50 epochs are not needed: with lr decaying 0.999 per step the rate is 3e-5
   # after ~3500 steps (12 epochs of ~290 steps) and validation ADE has stopped moving by then
-  # (metrics.jsonl of the reproduce runs; docs/results.md).
+  # (metrics.jsonl of the reproduce runs; docs/results.md). univ's training split is smaller
+  # (109 steps per epoch), so min_steps gives it 28 epochs; the other scenes have >= 259 per epoch.
   epochs: 12
+  min_steps: 3000
   grad_clip: 1.0
   kl_max: 100.0
   kl_center: 400
