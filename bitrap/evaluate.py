@@ -137,11 +137,12 @@ def evaluate_run(run_dir: str | os.PathLike, split: str = "test", samples: int =
 @torch.no_grad()
 def most_likely_paths(model: BiTraPGMM, windows: TrajWindows, device: torch.device | str = "cpu",
                       batch_size: int = 256) -> np.ndarray:
-    """GMM most-likely futures (highest-weight component, means): (N, 1, T, 2) world frame."""
+    """GMM most-likely futures (highest-weight component, means): (N, 1, T, D) world frame
+    (metres, or pixel boxes for first-person data)."""
     out = []
     for s in range(0, len(windows), batch_size):
         b = windows.batch(slice(s, s + batch_size), device)
-        out.append((model.most_likely(b.x, b.obs_len) + b.last_pos[:, None]).cpu().numpy()[:, None])
+        out.append(windows.to_world((model.most_likely(b.x, b.obs_len) + b.last_pos[:, None]).cpu().numpy()[:, None]))
     return np.concatenate(out)
 
 

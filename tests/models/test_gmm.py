@@ -114,3 +114,27 @@ def test_boxes_use_two_independent_blocks():
         m = model.mixture(bt.x, bt.obs_len)
         pred = model(bt.x, bt.obs_len, samples=5, generator=torch.Generator().manual_seed(0))
     assert m.pos_cov.shape == (3, 4, 45, 2, 2, 2) and pred.traj.shape == (3, 5, 45, 4)
+
+
+def test_most_likely_paths_of_boxes_come_back_in_pixels():
+    """FDE-ML on first-person data compares pixel boxes with pixel boxes (as the sampled paths do)."""
+    import numpy as np
+
+    from bitrap.data.boxes import BoxWindows, denormalise_boxes
+    from bitrap.evaluate import most_likely_paths
+
+    cfg, model = small_gmm(input_dim=4, output_dim=4)
+    model.horizon = model.decoder.horizon = 45
+    rng = np.random.default_rng(0)
+    start = rng.uniform(200, 800, (3, 1, 2))
+    boxes = np.concatenate([start, start + 80], -1) + np.arange(60)[None, :, None]  # (3, 60, 4) pixels
+    w = BoxWindows(obs=boxes[:, :15].astype(np.float32), fut=boxes[:, 15:].astype(np.float32),
+                   occlusion=np.zeros((3, 60), int), video=np.array(["v"] * 3), ped_id=np.array(["a", "b", "c"]),
+                   frame=np.arange(3))
+    with torch.no_grad():
+        ml = most_likely_paths(model.eval(), w)
+        b = w.batch(slice(0, 3))
+        want = denormalise_boxes((model.most_likely(b.x, b.obs_len) + b.last_pos[:, None]).numpy())
+    assert ml.shape == (3, 1, 45, 4)
+    np.testing.assert_allclose(ml[:, 0], want, rtol=1e-5)
+    assert np.abs(ml - w.fut[:, None]).max() < 5000  # pixels, not the [0, 1] model unit against pixels
