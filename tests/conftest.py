@@ -28,7 +28,7 @@ def tiny_overrides() -> list[str]:
     """A small model and short run, for fast end-to-end tests on the simulator."""
     return ["data.source=simulator", "data.sim_agents=60", "model.hidden=32", "model.latent=8",
             "model.mlp=[32,16]", "model.future_hidden=8", "model.decoder_input=16", "model.k_train=5",
-            "optim.batch_size=32", "optim.epochs=2", "run.eval_samples=5", "run.device=cpu"]
+            "optim.batch_size=32", "optim.epochs=2", "optim.min_steps=0", "run.eval_samples=5", "run.device=cpu"]
 
 
 @pytest.fixture(scope="session")

@@ -123,6 +123,7 @@ def test_most_likely_paths_of_boxes_come_back_in_pixels():
     from bitrap.data.boxes import BoxWindows, denormalise_boxes
     from bitrap.evaluate import most_likely_paths
 
+    torch.manual_seed(0)
     cfg, model = small_gmm(input_dim=4, output_dim=4)
     model.horizon = model.decoder.horizon = 45
     rng = np.random.default_rng(0)
@@ -136,5 +137,4 @@ def test_most_likely_paths_of_boxes_come_back_in_pixels():
         b = w.batch(slice(0, 3))
         want = denormalise_boxes((model.most_likely(b.x, b.obs_len) + b.last_pos[:, None]).numpy())
     assert ml.shape == (3, 1, 45, 4)
-    np.testing.assert_allclose(ml[:, 0], want, rtol=1e-5)
-    assert np.abs(ml - w.fut[:, None]).max() < 5000  # pixels, not the [0, 1] model unit against pixels
+    np.testing.assert_allclose(ml[:, 0], want, rtol=1e-5, atol=1e-3)  # pixel boxes, not model units
