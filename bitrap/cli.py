@@ -153,13 +153,19 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _overrides(a) -> list[str]:
+    """--set values, plus --max-epochs N as optim.epochs=N with min_steps off (N epochs means N)."""
+    overrides = list(a.set)
+    if a.max_epochs is not None:
+        overrides += [f"optim.epochs={a.max_epochs}", "optim.min_steps=0"]
+    return overrides
+
+
 def _train(a) -> int:
     from bitrap.config import load_config
     from bitrap.train import fit
 
-    overrides = list(a.set)
-    if a.max_epochs is not None:
-        overrides += [f"optim.epochs={a.max_epochs}", "optim.min_steps=0"]
+    overrides = _overrides(a)
     if a.data_root:
         overrides.append(f"data.root={a.data_root}")
     if a.device:
@@ -198,9 +204,7 @@ def _eval(a) -> int:
 def _reproduce(a) -> int:
     from bitrap.reproduce import reproduce_eth_ucy
 
-    overrides = list(a.set)
-    if a.max_epochs is not None:
-        overrides += [f"optim.epochs={a.max_epochs}", "optim.min_steps=0"]
+    overrides = _overrides(a)
     command = "bitrap " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("bitrap") else None
     seeds = tuple(int(s) for s in a.seeds.split(","))
     if a.benchmark in ("jaad", "pie"):
