@@ -134,6 +134,8 @@ def _parser() -> argparse.ArgumentParser:
     nv.add_argument("--control", default="box", choices=["box", "corridor"],
                     help="Bezier control points: uniform in the start-goal rectangle (box, default) or within "
                          "+-0.6 path lengths of the straight line (corridor)")
+    nv.add_argument("--max-scenes", type=int, help="simulate every n-th frame group, the smallest n giving at most "
+                    "this many scenes (default: all; for univ and zara2, where sampling dominates)")
     nv.add_argument("--results", default="docs/results.md", help="results document whose navsim table gets "
                     "this row ('' to skip)")
     nv.add_argument("--no-progress", action="store_true")
@@ -283,7 +285,8 @@ def _navsim(a) -> int:
     from bitrap.navsim import run_navsim
 
     r = run_navsim(a.run_dir, a.out, a.scene, a.paths, a.samples, a.repeats, a.seed, a.kde, a.device,
-                   progress=not a.no_progress, precision=a.precision, control=a.control)
+                   progress=not a.no_progress, precision=a.precision, control=a.control,
+                   max_scenes=a.max_scenes)
     if r["scenes"] and a.results:
         from bitrap.navsim import write_table_row
 

@@ -201,23 +201,39 @@ class NavScene:
     neighbours: np.ndarray  # window indices of its neighbours
 
 
-def find_scenes(windows: TrajWindows) -> list[NavScene]:
-    """Every test window that shares its file and last observed frame with another test window."""
+def find_scenes(windows: TrajWindows, max_scenes: int | None = None) -> list[NavScene]:
+    """Every test window that shares its file and last observed frame with another test window.
+
+    With ``max_scenes``, only every n-th such (file, frame) group is kept, the smallest n that
+    leaves at most ``max_scenes`` scenes: whole groups, so each kept robot keeps all its neighbours
+    and only the kept groups' windows need predictions.
+    """
     key = np.char.add(np.char.add(windows.file.astype(str), "#"), windows.frame.astype(str))
-    scenes = []
-    for k in np.unique(key):
-        members = np.flatnonzero(key == k)
-        if len(members) > 1:
-            scenes += [NavScene(int(r), members[members != r]) for r in members]
-    return scenes
+    groups = [m for m in (np.flatnonzero(key == k) for k in np.unique(key)) if len(m) > 1]
+    stride = group_stride(groups, max_scenes)
+    return [NavScene(int(r), m[m != r]) for m in groups[::stride] for r in m]
+
+
+def group_stride(groups: list[np.ndarray], max_scenes: int | None) -> int:
+    """Smallest n such that every n-th group holds at most ``max_scenes`` windows in all (1 if None)."""
+    if max_scenes is None:
+        return 1
+    if max_scenes < 1:
+        raise ValueError(f"max_scenes must be at least 1, got {max_scenes}")
+    stride = 1
+    while sum(len(m) for m in groups[::stride]) > max_scenes and stride < len(groups):
+        stride += 1
+    return stride
 
 
 def simulate(windows: TrajWindows, samples: np.ndarray, n_paths: int = 100, repeats: int = 5, seed: int = 0,
-             kde: str = "per-step", progress: bool = True, control: str = "box") -> dict:
-    """Run both tasks. samples: (N, K, T, 2) predicted futures of every window, world frame."""
+             kde: str = "per-step", progress: bool = True, control: str = "box",
+             scenes: list[NavScene] | None = None) -> dict:
+    """Run both tasks. samples: (N, K, T, 2) predicted futures of every window, world frame
+    (only the rows of ``scenes``' windows are read; default: every scene of ``windows``)."""
     from tqdm import tqdm
 
-    scenes = find_scenes(windows)
+    scenes = find_scenes(windows) if scenes is None else scenes
     per_repeat = []
     for rep in range(repeats):
         rng = np.random.default_rng(seed * 1000 + rep)
@@ -249,10 +265,11 @@ def simulate(windows: TrajWindows, samples: np.ndarray, n_paths: int = 100, repe
 def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n_paths: int = 100,
                samples: int = 2000, repeats: int = 5, seed: int = 0, kde: str = "per-step",
                device: str = "auto", progress: bool = True, precision: str | None = None,
-               control: str = "box") -> dict:
+               control: str = "box", max_scenes: int | None = None) -> dict:
     """``bitrap navsim``: predict every test window of the scene, simulate, write JSON and plots.
 
-    ``precision`` (fp32 | bf16) overrides the run's for sampling the neighbours' futures."""
+    ``precision`` (fp32 | bf16) overrides the run's for sampling the neighbours' futures;
+    ``max_scenes`` keeps every n-th frame group (see :func:`find_scenes`) for the big scenes."""
     from bitrap.checkpoint import load_model
     from bitrap.data import load_split
     from bitrap.device import resolve_device
@@ -265,7 +282,7 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
         cfg.data.scene = scene
     dev = resolve_device(device)
     windows = load_split(cfg.data, "test", cfg.run.seed)
-    scenes = find_scenes(windows)
+    scenes = find_scenes(windows, max_scenes)
     needed = np.unique(np.concatenate([[s.robot for s in scenes]] + [s.neighbours for s in scenes])) \
         if scenes else np.zeros(0, int)
     t0 = time.perf_counter()
@@ -275,7 +292,9 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
                                       device=dev, precision=cfg.run.precision, progress=progress)
     t_pred = time.perf_counter() - t0
     t0 = time.perf_counter()
-    result = simulate(windows, pred, n_paths, repeats, seed, kde, progress, control) if scenes else {"scenes": 0}
+    result = simulate(windows, pred, n_paths, repeats, seed, kde, progress, control, scenes) if scenes \
+        else {"scenes": 0}
+    result["all_scenes"] = len(find_scenes(windows))
     result.update({"model": cfg.model.variant, "protocol": cfg.data.protocol, "scene": cfg.data.scene,
                    "samples": samples, "precision": cfg.run.precision, "seconds_predict": round(t_pred, 1),
                    "seconds_simulate": round(time.perf_counter() - t0, 1), "run_dir": str(run_dir)})
@@ -326,7 +345,10 @@ def table_row(result: dict, command: str) -> str:
         spcr, auc, ap = paper[1] if result["model"] == "bitrap_np" else paper[2]
         ref = f"{spcr} % / {auc} / {ap} ({paper[0]} %)"
     reading = f"{result['kde']}, {result.get('control', 'corridor')}"
-    return (f"| {result['model']} | {result['protocol']} | {result['scene']} | {reading} | {result['scenes']} "
+    n = f"{result['scenes']}"
+    if result.get("all_scenes", result["scenes"]) > result["scenes"]:
+        n += f" of {result['all_scenes']}"
+    return (f"| {result['model']} | {result['protocol']} | {result['scene']} | {reading} | {n} "
             f"| {result['collided_to_free'].replace(':', ' : ')} | {pm('spcr_random', unit=' %')} "
             f"| {pm('spcr', unit=' %')} | {pm('auc')} | {pm('ap40')} | {ref} | `{command}` |")
 

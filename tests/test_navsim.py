@@ -80,6 +80,23 @@ def test_find_scenes_groups_by_file_and_frame():
     assert len(scenes) == len(w) - 1 and all(len(s.neighbours) == len(w) - 2 for s in scenes)
 
 
+def test_max_scenes_keeps_whole_frame_groups():
+    from bitrap.data.simulator import simulate_windows
+
+    w = simulate_windows("test", n_agents=12, seed=0)
+    w.file[:] = "a.txt"
+    w.frame[:] = np.arange(len(w)) // 3  # groups of three windows
+    full = find_scenes(w)
+    some = find_scenes(w, max_scenes=5)
+    assert len(full) == len(w) and 0 < len(some) <= 5
+    assert {s.robot for s in some} <= {s.robot for s in full}
+    for s in some:  # each kept robot has the two other windows of its frame as neighbours
+        assert len(s.neighbours) == 2 and set(w.frame[s.neighbours]) == {w.frame[s.robot]}
+    assert len({w.frame[s.robot] for s in some}) * 3 == len(some)
+    with pytest.raises(ValueError, match="max_scenes"):
+        find_scenes(w, max_scenes=0)
+
+
 def test_navsim_end_to_end_on_simulated_walkers(tmp_path, tiny_overrides):
     import json
 
@@ -91,7 +108,18 @@ def test_navsim_end_to_end_on_simulated_walkers(tmp_path, tiny_overrides):
     fit(load_config(None, [*tiny_overrides, "data.sim_agents=12", "optim.epochs=1"]), run, progress=False)
     r = run_navsim(run, tmp_path / "nav", n_paths=10, samples=40, repeats=2, progress=False)
     saved = json.loads((tmp_path / "nav" / "navsim.json").read_text())
-    assert saved["scenes"] == r["scenes"] > 0 and len(saved["per_repeat"]) == 2
+    assert saved["scenes"] == r["scenes"] == saved["all_scenes"] > 0 and len(saved["per_repeat"]) == 2
     for key in ("spcr", "spcr_random", "auc", "ap40"):
         assert set(saved[key]) == {"mean", "std"}
     assert (tmp_path / "nav" / "navsim_roc.png").is_file() and (tmp_path / "nav" / "navsim_pr.png").is_file()
+
+
+def test_table_row_says_when_scenes_were_subsampled():
+    from bitrap.navsim import table_row
+
+    stat = {"mean": 0.01, "std": 0.002}
+    result = {"model": "bitrap_np", "protocol": "honest", "scene": "univ", "kde": "per-step", "control": "box",
+              "scenes": 300, "all_scenes": 1200, "collided_to_free": "1:20", "spcr": stat, "spcr_random": stat,
+              "auc": stat, "ap40": stat}
+    assert "| 300 of 1200 |" in table_row(result, "bitrap navsim x")
+    assert "| 1200 |" in table_row({**result, "scenes": 1200}, "bitrap navsim x")
