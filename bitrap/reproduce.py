@@ -199,11 +199,17 @@ def table_markdown(model: str, protocol: str, rows: list[dict], command: str) ->
         avg["cv_ade"] = _mean(rs, "ade", "constant_velocity")
         avg["cv_fde"] = _mean(rs, "fde", "constant_velocity")
         lines.append(f"| **average** | {seed} | |{cells(avg, None)} {sum(r.get('train_seconds', 0) for r in rs):.0f} |")
-    strided = [f"{r['scene']} every {r['nll_stride']}th window ({r['nll_agents']} agents)"
+    strided = [f"{r['scene']} every {_ordinal(r['nll_stride'])} window ({r['nll_agents']} agents)"
                for r in rows if r.get("nll_stride", 1) > 1]
     if strided:
         lines += ["", "\\* NLL on a regular subsample of the test windows: " + "; ".join(strided) + "."]
     return "\n".join(lines)
+
+
+def _ordinal(n: int) -> str:
+    """2 -> '2nd', 3 -> '3rd', 5 -> '5th', 11 -> '11th', 22 -> '22nd'."""
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
 
 
 def _avg_ref(ref: dict) -> tuple[float, float]:

@@ -133,3 +133,10 @@ def test_min_steps_lengthens_short_epochs_and_max_epochs_cancels_it(tmp_path, ti
     main(["train", "configs/eth_ucy/bitrap_np.yaml", "--max-epochs", "1", "--print-config"])
     optim = yaml.safe_load(capsys.readouterr().out)["optim"]
     assert optim["epochs"] == 1 and optim["min_steps"] == 0
+
+
+def test_subsampled_nll_footnote_uses_english_ordinals():
+    from bitrap.reproduce import _ordinal
+
+    assert [_ordinal(n) for n in (2, 3, 5, 11, 13, 21, 22, 112)] == \
+        ["2nd", "3rd", "5th", "11th", "13th", "21st", "22nd", "112th"]
