@@ -294,7 +294,7 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
     t0 = time.perf_counter()
     result = simulate(windows, pred, n_paths, repeats, seed, kde, progress, control, scenes) if scenes \
         else {"scenes": 0}
-    result["all_scenes"] = len(find_scenes(windows))
+    result["all_scenes"] = len(find_scenes(windows)) if max_scenes is not None else len(scenes)
     result.update({"model": cfg.model.variant, "protocol": cfg.data.protocol, "scene": cfg.data.scene,
                    "samples": samples, "precision": cfg.run.precision, "seconds_predict": round(t_pred, 1),
                    "seconds_simulate": round(time.perf_counter() - t0, 1), "run_dir": str(run_dir)})
