@@ -83,12 +83,18 @@ def inference_ms(cfg: Config, agents: int, samples: int, precision: str, repeats
     return _median_ms(run, repeats)
 
 
-def online_update_ms(threads: int, repeats: int, agents: int = 50, precision: str = "fp32") -> float:
-    """Median ms of one OnlinePredictor.update for ``agents`` walkers (untrained BiTraP-NP)."""
+def online_update_ms(threads: int, repeats: int, agents: int = 50, precision: str = "fp32",
+                     hidden: int = 256) -> float:
+    """Median ms of one OnlinePredictor.update for ``agents`` walkers (untrained BiTraP-NP of width ``hidden``).
+
+    Trained weights do not change the cost; hidden 256 is the size of ``eth-ucy-np``, 32 of
+    ``eth-ucy-np-small``.
+    """
     from bitrap.predictor import OnlinePredictor, Predictor
 
     torch.set_num_threads(threads)
     cfg = Config()
+    cfg.model.hidden = cfg.model.decoder_input = hidden
     torch.manual_seed(0)
     online = OnlinePredictor(Predictor(build_model(cfg.model), cfg, dt=0.4, precision=precision), samples=20)
     rng = np.random.default_rng(0)
@@ -194,6 +200,29 @@ def kde_univ_seconds(agents: int = 24334, samples: int = 2000, steps: int = 12, 
 
 
 SECTIONS = ("train", "inference", "online", "onnx", "predict", "kde")
+#: decoder widths timed by the online section: eth-ucy-np (256), a middle width, eth-ucy-np-small (32)
+ONLINE_WIDTHS = (256, 64, 32)
+#: (variant, hidden) per inference row; hidden 32 is the size of eth-ucy-np-small
+INFERENCE_MODELS = (("trap_np", 256), ("bitrap_np", 256), ("bitrap_gmm", 256), ("bitrap_d", 256), ("bitrap_np", 32))
+NOTE_START, NOTE_END = "<!-- bitrap:bench:note:{} -->", "<!-- bitrap:bench:note:end -->"
+
+
+def read_notes(text: str) -> dict[str, str]:
+    """Hand-written notes of an existing benchmarks document, by section (kept when it is rewritten).
+
+    A note is the text between ``<!-- bitrap:bench:note:SECTION -->`` and ``<!-- bitrap:bench:note:end -->``.
+    """
+    notes = {}
+    for sec in SECTIONS:
+        start = NOTE_START.format(sec)
+        i = text.find(start)
+        if i < 0:
+            continue
+        j = text.find(NOTE_END, i)
+        if j < 0:
+            raise ValueError(f"benchmark note {start} has no closing {NOTE_END}")
+        notes[sec] = text[i + len(start):j].strip("\n")
+    return notes
 
 
 def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats: int = 20,
@@ -211,6 +240,10 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
     results: dict = {**old, "machine": {"cpu": _cpu_name(), "threads": threads, "torch": torch.__version__,
                                         "python": platform.python_version()}}
     results.setdefault("measured", {})
+    if "online_update_ms" in results:  # the layout before widths were timed
+        results["online_ms"] = {"256_fp32": results.pop("online_update_ms")}
+        if "online_update_ms_bf16" in results:
+            results["online_ms"]["256_bf16"] = results.pop("online_update_ms_bf16")
     stamp = time.strftime("%Y-%m-%d")
     if "train" in sections:
         results["train_step_ms"] = {}
@@ -222,9 +255,11 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
                 results["train_step_ms"][key] = train_step_ms(cfg, precision, max(5, repeats // 2))
     if "inference" in sections:
         results["inference_ms"] = {}
-        for variant in ("trap_np", "bitrap_np", "bitrap_gmm", "bitrap_d"):
+        for variant, hidden in INFERENCE_MODELS:
             cfg = Config()
             cfg.model.variant = variant
+            cfg.model.hidden = cfg.model.decoder_input = hidden
+            label = variant if hidden == base.model.hidden else f"{variant}-h{hidden}"
             for agents, samples in ((1, 20), (1, 2000), (256, 20)):
                 if variant == "bitrap_d" and samples != 20:
                     continue
@@ -233,12 +268,13 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
                     torch.set_num_threads(n_threads)
                     for precision in ("fp32", "bf16"):
                         reps = repeats if agents * samples <= 2000 else max(5, repeats // 4)
-                        key = f"{variant}_{agents}x{samples}_{precision}_t{n_threads}"
+                        key = f"{label}_{agents}x{samples}_{precision}_t{n_threads}"
                         results["inference_ms"][key] = inference_ms(cfg, agents, samples, precision, reps)
                 torch.set_num_threads(threads)
     if "online" in sections:
-        results["online_update_ms"] = online_update_ms(threads, repeats)
-        results["online_update_ms_bf16"] = online_update_ms(threads, repeats, precision="bf16")
+        results["online_ms"] = {f"{hidden}_{precision}": online_update_ms(threads, repeats, precision=precision,
+                                                                          hidden=hidden)
+                                for hidden in ONLINE_WIDTHS for precision in ("fp32", "bf16")}
     if "onnx" in sections:
         results["onnx_ms"] = {v: onnx_latency_ms(v, threads, repeats) for v in ("bitrap_np", "bitrap_gmm")}
     if "predict" in sections:
@@ -247,7 +283,8 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
         results["kde_univ"] = kde_univ_seconds()
     for sec in sections:
         results["measured"][sec] = stamp
-    text = render(results, base)
+    notes = read_notes(out.read_text()) if out.exists() else {}
+    text = render(results, base, notes)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     out.with_suffix(".json").write_text(json.dumps(results, indent=2))
@@ -260,8 +297,15 @@ TRAIN_SETTINGS = (("bitrap_np", "goal", "bf16"), ("bitrap_np", "separate", "bf16
                   ("bitrap_np", "separate", "all"), ("bitrap_gmm", "goal", "bf16"))
 
 
-def render(results: dict, base: Config) -> str:
-    """docs/benchmarks.md from the figures of :func:`run_bench`."""
+def render(results: dict, base: Config, notes: dict[str, str] | None = None) -> str:
+    """docs/benchmarks.md from the figures of :func:`run_bench`, each section followed by its note (if any)."""
+    notes = notes or {}
+
+    def note(section: str) -> list[str]:
+        if section not in notes:
+            return []
+        return [NOTE_START.format(section), notes[section], NOTE_END, ""]
+
     m = results["machine"]
     threads = m["threads"]
     labels = {("bitrap_np", "goal"): "BiTraP-NP, decode only the goal-selected sample (ours; same gradients)",
@@ -283,6 +327,7 @@ def render(results: dict, base: Config) -> str:
                 if ms is not None:
                     lines.append(f"| {label} | {precision} | {ms:.0f} |")
         lines.append("")
+        lines += note("train")
     if "inference_ms" in results:
         lines += [f"## Inference (encoder + prior + goals + decoder, random inputs){_when(when, 'inference')}", "",
                   "| model | agents | samples | threads | precision | ms | trajectories / s |",
@@ -290,17 +335,24 @@ def render(results: dict, base: Config) -> str:
         for key, ms in results["inference_ms"].items():
             variant, size, precision, t = key.rsplit("_", 3)
             agents, samples = (int(v) for v in size.split("x"))
-            thr = agents * (samples if variant != "bitrap_d" else 1) / ms * 1000
-            lines.append(f"| {variant} | {agents} | {samples if variant != 'bitrap_d' else 1} | {t[1:]} | "
+            single = variant.startswith("bitrap_d")
+            thr = agents * (samples if not single else 1) / ms * 1000
+            lines.append(f"| {variant} | {agents} | {samples if not single else 1} | {t[1:]} | "
                          f"{precision} | {ms:.1f} | {thr:,.0f} |")
         lines.append("")
-    if "online_update_ms" in results:
+        lines += note("inference")
+    if "online_ms" in results:
         lines += [f"## OnlinePredictor update (BiTraP-NP, 50 agents with 8 steps of history, 20 samples each)"
                   f"{_when(when, 'online')}", "",
-                  f"{results['online_update_ms']:.1f} ms per `update` (median), {threads} threads, fp32"
-                  + (f"; {results['online_update_ms_bf16']:.1f} ms in bf16 (`Predictor.load(..., precision='bf16')`)"
-                     if "online_update_ms_bf16" in results else "")
-                  + ": resampling, features, prediction.", ""]
+                  f"Median ms per `update` on {threads} threads: resampling, features, prediction. Hidden 256 is the "
+                  "size of `eth-ucy-np`, 32 of `eth-ucy-np-small`; bf16 is "
+                  "`Predictor.load(..., precision='bf16')`.", "",
+                  "| hidden | precision | ms per update |", "|---|---|---|"]
+        for key, ms in results["online_ms"].items():
+            hidden, precision = key.split("_")
+            lines.append(f"| {hidden} | {precision} | {ms:.1f} |")
+        lines.append("")
+        lines += note("online")
     if "onnx_ms" in results:
         lines += [f"## ONNX Runtime against PyTorch (fp32, one agent, the exported graph with explicit noise)"
                   f"{_when(when, 'onnx')}", "",
@@ -310,12 +362,14 @@ def render(results: dict, base: Config) -> str:
                 lines.append(f"| {variant} | {samples} | {r[f'onnx_1x{samples}']:.1f} | "
                              f"{r[f'torch_1x{samples}']:.1f} |")
         lines.append("")
+        lines += note("onnx")
     if "predict_csv" in results:
         r = results["predict_csv"]
         lines += [f"## `bitrap predict` on a CSV{_when(when, 'predict')}", "",
                   f"{r['rows_in']:,} rows ({r['agents']} walkers x 20 frames at 2.5 fps), model {r['model']}, 20 "
                   f"samples, {r['rows_out']:,} rows out: **{r['seconds']:.2f} s** wall for the whole command "
                   f"(new process: imports, load, predict, write), median of 3, OMP_NUM_THREADS={threads}.", ""]
+        lines += note("predict")
     if "kde_univ" in results:
         r = results["kde_univ"]
         lines += [f"## KDE-NLL metric on a univ-sized split{_when(when, 'kde')}", "",
@@ -323,6 +377,7 @@ def render(results: dict, base: Config) -> str:
                   f"test split): **{r['seconds']:.0f} s** for the batched KDEs alone (Scott bandwidth, full "
                   f"covariance, float64), {threads} threads. Sampling the 2000 futures is the model's cost and is "
                   "reported with each NLL result in `docs/results.md`.", ""]
+        lines += note("kde")
     return "\n".join(lines)
 
 

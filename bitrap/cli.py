@@ -103,8 +103,8 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--data-root")
 
     pr = add("predict", "predict futures for tracks in a frame,agent,x,y CSV")
-    pr.add_argument("--model", required=True, help="shipped model name (eth-ucy-np, eth-ucy-gmm), run directory "
-                    "or .safetensors checkpoint")
+    pr.add_argument("--model", required=True, help="shipped model name (eth-ucy-np, eth-ucy-gmm, "
+                    "eth-ucy-np-small), run directory or .safetensors checkpoint")
     pr.add_argument("--tracks", required=True, help="CSV with columns frame, agent, x, y")
     pr.add_argument("--fps", type=float, default=2.5, help="frame rate of the 'frame' column (default 2.5)")
     pr.add_argument("--samples", type=int, default=20)

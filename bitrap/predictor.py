@@ -60,8 +60,8 @@ class Predictor:
     @classmethod
     def load(cls, source: str | os.PathLike, device: str = "cpu", checkpoint: str = "best",
              precision: str | None = None) -> Predictor:
-        """From a shipped model's name (``eth-ucy-np``, ``eth-ucy-gmm``), a run directory or a
-        ``.safetensors`` checkpoint (with its ``.json`` sidecar). ``precision`` (fp32 | bf16)
+        """From a shipped model's name (``eth-ucy-np``, ``eth-ucy-gmm``, ``eth-ucy-np-small``), a run
+        directory or a ``.safetensors`` checkpoint (with its ``.json`` sidecar). ``precision`` (fp32 | bf16)
         overrides the run's for sampling; bf16 is ~2x faster for large batches (1 x 2000 samples,
         50-agent updates) on CPUs with bf16 matrix units, and no faster for single small calls
         (docs/benchmarks.md)."""

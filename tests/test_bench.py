@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from bitrap.bench import run_bench
+from bitrap.bench import read_notes, run_bench
 
 
 def test_sections_merge_into_the_existing_figures(tmp_path):
@@ -12,10 +12,30 @@ def test_sections_merge_into_the_existing_figures(tmp_path):
     out.with_suffix(".json").write_text(json.dumps({"machine": {}, "train_step_ms": {"bitrap_np_goal_fp32": 91.0}}))
     res = run_bench(out, threads=1, repeats=2, sections=("online",))
     assert res["train_step_ms"] == {"bitrap_np_goal_fp32": 91.0}  # kept from the earlier run
-    assert res["online_update_ms"] > 0 and res["online_update_ms_bf16"] > 0 and "online" in res["measured"]
+    assert set(res["online_ms"]) == {f"{h}_{p}" for h in (256, 64, 32) for p in ("fp32", "bf16")}
+    assert "online" in res["measured"]
+    assert all(ms > 0 for ms in res["online_ms"].values())
     text = out.read_text()
-    assert "| fp32 | 91 |" in text and "OnlinePredictor update" in text
+    assert "| fp32 | 91 |" in text and "OnlinePredictor update" in text and "| 32 | bf16 |" in text
     assert json.loads(out.with_suffix(".json").read_text()) == res
+
+
+def test_hand_written_notes_survive_a_rerun(tmp_path):
+    out = tmp_path / "bench.md"
+    old = {"machine": {"cpu": "x", "threads": 1, "torch": "t", "python": "p"}, "online_update_ms": 50.0,
+           "kde_univ": {"agents": 10, "samples": 2000, "steps": 12, "seconds": 3.0}}
+    out.with_suffix(".json").write_text(json.dumps(old))
+    out.write_text("# Benchmarks\n\n<!-- bitrap:bench:note:kde -->\nWhy the KDE takes 3 s.\n"
+                   "<!-- bitrap:bench:note:end -->\n")
+    res = run_bench(out, threads=1, repeats=2, sections=("online",))
+    text = out.read_text()
+    assert "Why the KDE takes 3 s." in text and text.index("KDE-NLL metric") < text.index("Why the KDE")
+    assert res["online_ms"]["256_fp32"] > 0 and "online_update_ms" not in res  # old layout converted
+
+
+def test_unclosed_note_is_an_error():
+    with pytest.raises(ValueError, match="no closing"):
+        read_notes("<!-- bitrap:bench:note:kde -->\nopen note")
 
 
 def test_unknown_section_is_an_error(tmp_path):

@@ -13,7 +13,7 @@ from bitrap.data import load_split
 from bitrap.evaluate import sample_futures
 from bitrap.predictor import Predictor
 
-SHIPPED = ("eth-ucy-np", "eth-ucy-gmm")
+SHIPPED = ("eth-ucy-np", "eth-ucy-gmm", "eth-ucy-np-small")
 
 
 @pytest.fixture

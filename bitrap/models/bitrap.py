@@ -49,7 +49,7 @@ class BiTraP(nn.Module):
         z = cfg.latent if self.stochastic else 0
         self.goal_head = mlp([h + z, *cfg.mlp, cfg.output_dim])
         self.decoder = BidirectionalDecoder(h, cfg.decoder_input, cfg.output_dim, horizon,
-                                            backward=cfg.variant != "trap_np")
+                                            backward=cfg.variant != "trap_np", backward_hidden=cfg.backward_hidden)
 
     @property
     def latent_dim(self) -> int:

@@ -74,7 +74,8 @@ class BiTraPGMM(nn.Module):
         self.posterior = mlp([h + 2 * cfg.future_hidden, *cfg.mlp, c])
         self.goal_head = mlp([h + c, *cfg.mlp, self.params])  # per block: mean, log-sigma, correlation
         self.decoder = BidirectionalDecoder(h, cfg.decoder_input, cfg.output_dim, horizon,
-                                            cond_dim=h + c, out_params=self.params)
+                                            cond_dim=h + c, out_params=self.params,
+                                            backward_hidden=cfg.backward_hidden)
         self.optim_defaults = OptimConfig()
         self.dt = 0.4  # seconds per step of the integrator; build_model sets it from the data
 

@@ -116,22 +116,25 @@ class BidirectionalDecoder(nn.Module):
     ``out_params`` (default 2) the width of each step's output; the GMM variant widens both (its
     backward rollout also sees the mixture component, and each step emits a velocity Gaussian)
     and reuses the two rollouts. The forward rollout always starts from the agent state h.
+    ``backward_hidden`` (default H) is the backward GRU's width: it runs once per sample, so it
+    sets the cost of many-sample prediction.
     """
 
     def __init__(self, hidden: int, input_size: int, output_dim: int, horizon: int, backward: bool = True,
-                 cond_dim: int | None = None, out_params: int | None = None):
+                 cond_dim: int | None = None, out_params: int | None = None, backward_hidden: int | None = None):
         super().__init__()
         self.horizon, self.backward = horizon, backward
         cond_dim = cond_dim or hidden
         out_params = out_params or output_dim
+        bwd_hidden = backward_hidden or hidden
         self.fwd_init = nn.Linear(hidden, hidden)
         self.fwd_input = nn.Linear(hidden, input_size)
         self.fwd_cell = nn.GRUCell(input_size, hidden)
         if backward:
-            self.bwd_init = nn.Linear(cond_dim, hidden)
+            self.bwd_init = nn.Linear(cond_dim, bwd_hidden)
             self.bwd_input = nn.Linear(output_dim, input_size)
-            self.bwd_cell = nn.GRUCell(input_size, hidden)
-            self.out_bwd = nn.Linear(hidden, out_params)
+            self.bwd_cell = nn.GRUCell(input_size, bwd_hidden)
+            self.out_bwd = nn.Linear(bwd_hidden, out_params)
             self.out_fwd = nn.Linear(hidden, out_params, bias=False)
         else:
             self.goal_input = nn.Linear(output_dim, input_size)

@@ -180,3 +180,17 @@ def test_separate_selection_in_bf16_stays_near_the_fp32_minimum():
         losses[precision] = float(model.loss(batch, 0, cfg.optim)["traj"].detach())
     # bf16 may pick a near-tied path instead of the exact minimum, never a much worse one.
     assert losses["fp32"] - 1e-6 <= losses["bf16"] <= losses["fp32"] * 1.02
+
+
+@pytest.mark.parametrize("variant", ["bitrap_np", "bitrap_gmm"])
+def test_narrow_backward_decoder_narrows_only_the_per_sample_gru(variant):
+    cfg = small_cfg(variant)
+    cfg.model.backward_hidden = 12
+    model = build_model(cfg.model)
+    dec = model.decoder
+    assert dec.bwd_cell.hidden_size == 12 and dec.fwd_cell.hidden_size == cfg.model.hidden
+    batch = random_batch()
+    pred = model(batch.x, batch.obs_len, samples=3)
+    assert pred.traj.shape == (5, 3, 12, 2) and torch.isfinite(pred.traj).all()
+    model.loss(random_batch(16), step=1000, optim=cfg.optim)["loss"].backward()
+    assert dec.bwd_cell.weight_hh.grad is not None and torch.any(dec.bwd_cell.weight_hh.grad != 0)
