@@ -98,58 +98,86 @@ def collision_labels(paths: np.ndarray, neighbour_gt: np.ndarray, radius: float 
     return dist.min(axis=(1, 2)) < radius
 
 
+class Clouds:
+    """KDEs of predicted samples, prepared once and scored against any way-points.
+
+    samples (J, K, T, 2) of J windows. ``per-step``: one KDE per (window, step), scored at the
+    time-aligned way-points; ``pooled``: one KDE per window over 2000 of its K x T samples,
+    scored at every way-point. The kernels (Scott bandwidth, full covariance), their Cholesky
+    factors, whitened samples and bounding boxes are computed here, so a window shared by many
+    scenes (every robot of a frame is its neighbours' neighbour) is prepared once.
+    """
+
+    def __init__(self, samples: np.ndarray, kde: str = "per-step"):
+        if kde not in ("per-step", "pooled"):
+            raise ValueError(f"kde={kde!r}: expected 'per-step' or 'pooled'")
+        s = torch.as_tensor(samples, dtype=torch.float64)
+        self.kde, self.windows, self.steps = kde, s.shape[0], s.shape[2]
+        j, k, t = s.shape[:3]
+        if kde == "per-step":
+            clouds = s.permute(0, 2, 1, 3).reshape(j * t, k, 2)  # cloud index = window * T + step
+        else:
+            pick = torch.from_numpy(np.random.default_rng(0).choice(k * t, size=min(k * t, 2000), replace=False))
+            clouds = s.reshape(j, k * t, 2)[:, pick]
+        cov = kernel_covariance(clouds) + 1e-12 * torch.eye(2, dtype=torch.float64)
+        self.n = clouds.shape[1]
+        self.lam_max = torch.linalg.eigvalsh(cov)[:, -1]
+        self.log_norm = -math.log(2 * math.pi) - 0.5 * torch.logdet(cov)
+        self.lo, self.hi = clouds.amin(1), clouds.amax(1)  # (G, 2)
+        self.chol = torch.linalg.cholesky(cov)
+        self.white = torch.linalg.solve_triangular(self.chol, clouds.transpose(1, 2), upper=False).transpose(1, 2)
+
+    def scores(self, paths: np.ndarray, windows: np.ndarray | None = None) -> np.ndarray:
+        """Collision score of each path: max clipped log-density over its way-points and ``windows``.
+
+        paths (P, T, 2); windows: indices of the windows to score against (default all) -> (P,).
+        """
+        p, t, _ = paths.shape
+        idx = torch.arange(self.windows) if windows is None else torch.as_tensor(np.asarray(windows), dtype=torch.long)
+        if len(idx) == 0:
+            return np.full(p, SCORE_FLOOR)
+        pts = torch.as_tensor(paths, dtype=torch.float64)
+        if self.kde == "per-step":
+            clouds = (idx[:, None] * self.steps + torch.arange(t)[None]).reshape(-1)  # (J * T,)
+            at = pts.permute(1, 0, 2)[None].expand(len(idx), t, p, 2).reshape(len(idx) * t, p, 2)
+        else:
+            clouds = idx
+            at = pts.reshape(1, p * t, 2).expand(len(idx), p * t, 2)
+        ll = self._clipped_log_density(clouds, at)
+        if self.kde == "per-step":
+            return ll.view(len(idx), t, p).amax(dim=(0, 1)).numpy()
+        return ll.view(len(idx), p, t).amax(dim=(0, 2)).numpy()
+
+    def _clipped_log_density(self, clouds: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+        """Clipped log-density of (G, M, 2) points under clouds (G,) -> (G, M).
+
+        A cloud is evaluated exactly only where an upper bound (nearest point of its bounding box,
+        largest kernel variance) can reach the floor; elsewhere the clipped value is the floor.
+        """
+        lo, hi = self.lo[clouds], self.hi[clouds]
+        gap = (lo[:, None] - pts).clamp(min=0) + (pts - hi[:, None]).clamp(min=0)  # (G, M, 2)
+        bound = -0.5 * gap.pow(2).sum(-1) / self.lam_max[clouds, None] + self.log_norm[clouds, None]
+        out = torch.full(pts.shape[:2], SCORE_FLOOR, dtype=torch.float64)
+        need = bound > SCORE_FLOOR
+        for gi in torch.nonzero(need.any(1)).flatten().tolist():
+            c, m = clouds[gi], need[gi]
+            pw = torch.linalg.solve_triangular(self.chol[c], pts[gi][m].T, upper=False).T  # (m, 2)
+            maha = torch.cdist(pw, self.white[c]).pow(2)
+            ll = torch.logsumexp(-0.5 * maha, dim=1) - math.log(self.n) + self.log_norm[c]
+            out[gi, m] = ll.clamp(min=SCORE_FLOOR)
+        return out
+
+
 def collision_scores(paths: np.ndarray, neighbour_samples: np.ndarray, kde: str = "per-step") -> np.ndarray:
     """Max KDE log-density over way-points and neighbours, clipped at SCORE_FLOOR.
 
     paths (P, T, 2); neighbour_samples (J, K, T, 2) predicted futures -> (P,) scores.
     """
-    p, t, _ = paths.shape
-    if len(neighbour_samples) == 0:
-        return np.full(p, SCORE_FLOOR)
-    s = torch.as_tensor(neighbour_samples, dtype=torch.float64)
-    j, k = s.shape[:2]
-    if kde == "per-step":
-        clouds = s.permute(0, 2, 1, 3).reshape(j * t, k, 2)  # one KDE per (neighbour, step)
-        pts = torch.as_tensor(paths, dtype=torch.float64).permute(1, 0, 2)[None].expand(j, t, p, 2).reshape(j * t, p, 2)
-    elif kde == "pooled":
-        pooled = s.reshape(j, k * t, 2)
-        pick = torch.from_numpy(np.random.default_rng(0).choice(k * t, size=min(k * t, 2000), replace=False))
-        clouds = pooled[:, pick]
-        pts = torch.as_tensor(paths, dtype=torch.float64).reshape(1, p * t, 2).expand(j, p * t, 2)
-    else:
+    if kde not in ("per-step", "pooled"):
         raise ValueError(f"kde={kde!r}: expected 'per-step' or 'pooled'")
-    ll = _clipped_log_density(clouds, pts)  # (G, M)
-    if kde == "per-step":
-        ll = ll.view(j, t, p)
-        return ll.amax(dim=(0, 1)).numpy()
-    return ll.view(j, p, t).amax(dim=(0, 2)).numpy()
-
-
-def _clipped_log_density(clouds: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
-    """KDE log-density clipped at SCORE_FLOOR; (G, n, 2) clouds, (G, M, 2) points -> (G, M).
-
-    A cloud is evaluated exactly only where an upper bound (nearest point of its bounding box,
-    largest kernel variance) can reach the floor; elsewhere the clipped value is the floor.
-    """
-    g, n, _ = clouds.shape
-    cov = kernel_covariance(clouds)
-    cov = cov + 1e-12 * torch.eye(2, dtype=cov.dtype)
-    lam_max = torch.linalg.eigvalsh(cov)[:, -1]
-    log_norm = -math.log(2 * math.pi) - 0.5 * torch.logdet(cov)
-    lo, hi = clouds.amin(1), clouds.amax(1)  # (G, 2)
-    gap = (lo[:, None] - pts).clamp(min=0) + (pts - hi[:, None]).clamp(min=0)  # (G, M, 2)
-    bound = -0.5 * gap.pow(2).sum(-1) / lam_max[:, None] + log_norm[:, None]
-    out = torch.full(pts.shape[:2], SCORE_FLOOR, dtype=torch.float64)
-    need = bound > SCORE_FLOOR
-    for gi in torch.nonzero(need.any(1)).flatten().tolist():
-        m = need[gi]
-        chol = torch.linalg.cholesky(cov[gi])
-        xw = torch.linalg.solve_triangular(chol, clouds[gi].T, upper=False).T  # (n, 2)
-        pw = torch.linalg.solve_triangular(chol, pts[gi][m].T, upper=False).T  # (m, 2)
-        maha = torch.cdist(pw, xw).pow(2)
-        ll = torch.logsumexp(-0.5 * maha, dim=1) - math.log(n) + log_norm[gi]
-        out[gi, m] = ll.clamp(min=SCORE_FLOOR)
-    return out
+    if len(neighbour_samples) == 0:
+        return np.full(len(paths), SCORE_FLOOR)
+    return Clouds(neighbour_samples, kde).scores(paths)
 
 
 # -- metrics --------------------------------------------------------------------------------------
@@ -234,22 +262,31 @@ def simulate(windows: TrajWindows, samples: np.ndarray, n_paths: int = 100, repe
     from tqdm import tqdm
 
     scenes = find_scenes(windows) if scenes is None else scenes
+    # Scenes outer, repeats inner, one generator per repeat: each generator makes the same draws in
+    # the same order as a repeat-by-repeat loop would, while the KDEs of a frame's windows are built
+    # once for all its robots and the repeats' paths are scored together.
+    rngs = [np.random.default_rng(seed * 1000 + rep) for rep in range(repeats)]
+    picked_safe, picked_random = np.zeros((repeats, len(scenes)), bool), np.zeros((repeats, len(scenes)), bool)
+    all_scores, all_labels = [[] for _ in range(repeats)], [[] for _ in range(repeats)]
+    members, clouds = None, None
+    for i, sc in enumerate(tqdm(scenes, desc="navsim", unit="scene", disable=not progress, leave=False)):
+        group = np.union1d(sc.neighbours, [sc.robot])
+        if members is None or not np.array_equal(group, members):
+            members, clouds = group, Clouds(samples[group], kde)
+        start, goal = windows.obs[sc.robot, -1].astype(float), windows.fut[sc.robot, -1].astype(float)
+        paths = [bezier_paths(start, goal, n_paths, rng, windows.t_fut, control=control) for rng in rngs]
+        scores = clouds.scores(np.concatenate(paths), np.searchsorted(members, sc.neighbours)).reshape(repeats, n_paths)
+        for rep, rng in enumerate(rngs):
+            labels = collision_labels(paths[rep], windows.fut[sc.neighbours])
+            lowest = np.flatnonzero(scores[rep] == scores[rep].min())
+            picked_safe[rep, i] = labels[rng.choice(lowest)]
+            picked_random[rep, i] = labels[rng.integers(n_paths)]
+            all_scores[rep].append(scores[rep])
+            all_labels[rep].append(labels)
     per_repeat = []
     for rep in range(repeats):
-        rng = np.random.default_rng(seed * 1000 + rep)
-        picked_safe, picked_random, all_scores, all_labels = [], [], [], []
-        for sc in tqdm(scenes, desc=f"navsim repeat {rep + 1}/{repeats}", disable=not progress, leave=False):
-            start, goal = windows.obs[sc.robot, -1].astype(float), windows.fut[sc.robot, -1].astype(float)
-            paths = bezier_paths(start, goal, n_paths, rng, windows.t_fut, control=control)
-            labels = collision_labels(paths, windows.fut[sc.neighbours])
-            scores = collision_scores(paths, samples[sc.neighbours], kde)
-            lowest = np.flatnonzero(scores == scores.min())
-            picked_safe.append(labels[rng.choice(lowest)])
-            picked_random.append(labels[rng.integers(n_paths)])
-            all_scores.append(scores)
-            all_labels.append(labels)
-        scores, labels = np.concatenate(all_scores), np.concatenate(all_labels)
-        per_repeat.append({"spcr": float(np.mean(picked_safe)), "spcr_random": float(np.mean(picked_random)),
+        scores, labels = np.concatenate(all_scores[rep]), np.concatenate(all_labels[rep])
+        per_repeat.append({"spcr": float(np.mean(picked_safe[rep])), "spcr_random": float(np.mean(picked_random[rep])),
                            "auc": roc_auc(labels, scores), "ap40": average_precision_40(labels, scores),
                            "collided_paths": int(labels.sum()), "free_paths": int((~labels).sum()),
                            "curves": curves(labels, scores)})

@@ -123,3 +123,38 @@ def test_table_row_says_when_scenes_were_subsampled():
               "auc": stat, "ap40": stat}
     assert "| 300 of 1200 |" in table_row(result, "bitrap navsim x")
     assert "| 1200 |" in table_row({**result, "scenes": 1200}, "bitrap navsim x")
+
+
+@pytest.mark.parametrize("kde", ["per-step", "pooled"])
+def test_batched_simulation_equals_the_repeat_by_repeat_loop(kde):
+    """simulate() scores all repeats of a scene at once and reuses a frame's KDEs across its robots;
+    the result must be what scoring each scene of each repeat on its own gives."""
+    from bitrap.data.simulator import simulate_windows
+    from bitrap.navsim import curves, simulate
+
+    w = simulate_windows("test", n_agents=12, seed=2)
+    w.file[:] = "a.txt"
+    w.frame[:] = np.arange(len(w)) // 4  # frame groups of four windows
+    rng = np.random.default_rng(0)
+    # Predicted futures: the true future plus noise, so that scores and labels are related.
+    samples = w.fut[:, None] + rng.normal(0, 0.3, (len(w), 300, w.t_fut, 2))
+    scenes = find_scenes(w)
+    got = simulate(w, samples, n_paths=30, repeats=3, seed=4, kde=kde, progress=False)
+    for rep in range(3):
+        r = np.random.default_rng(4 * 1000 + rep)
+        safe, rand, all_s, all_l = [], [], [], []
+        for sc in scenes:
+            start, goal = w.obs[sc.robot, -1].astype(float), w.fut[sc.robot, -1].astype(float)
+            paths = bezier_paths(start, goal, 30, r, w.t_fut)
+            labels = collision_labels(paths, w.fut[sc.neighbours])
+            scores = collision_scores(paths, samples[sc.neighbours], kde)
+            safe.append(labels[r.choice(np.flatnonzero(scores == scores.min()))])
+            rand.append(labels[r.integers(30)])
+            all_s.append(scores)
+            all_l.append(labels)
+        s, lab = np.concatenate(all_s), np.concatenate(all_l)
+        rep_got = got["per_repeat"][rep]
+        assert rep_got["spcr"] == np.mean(safe) and rep_got["spcr_random"] == np.mean(rand)
+        assert abs(rep_got["auc"] - roc_auc(lab, s)) < 1e-12 and lab.any()
+        assert abs(rep_got["ap40"] - average_precision_40(lab, s)) < 1e-12
+        assert rep_got["curves"] == curves(lab, s)
