@@ -18,6 +18,7 @@ from bitrap.config import Config
 from bitrap.data.batch import TrajBatch
 from bitrap.device import autocast
 from bitrap.models import build_model
+from bitrap.shipped import shipped_path
 
 
 def _cpu_name() -> str:
@@ -84,19 +85,23 @@ def inference_ms(cfg: Config, agents: int, samples: int, precision: str, repeats
 
 
 def online_update_ms(threads: int, repeats: int, agents: int = 50, precision: str = "fp32",
-                     hidden: int = 256) -> float:
-    """Median ms of one OnlinePredictor.update for ``agents`` walkers (untrained BiTraP-NP of width ``hidden``).
+                     hidden: int = 256, model: str | None = None) -> float:
+    """Median ms of one OnlinePredictor.update for ``agents`` walkers.
 
-    Trained weights do not change the cost; hidden 256 is the size of ``eth-ucy-np``, 32 of
-    ``eth-ucy-np-small``.
+    ``model``: a shipped model's name, timed as shipped; otherwise (or if it is not installed) an
+    untrained BiTraP-NP of width ``hidden`` (trained weights do not change the cost).
     """
     from bitrap.predictor import OnlinePredictor, Predictor
 
     torch.set_num_threads(threads)
-    cfg = Config()
-    cfg.model.hidden = cfg.model.decoder_input = hidden
     torch.manual_seed(0)
-    online = OnlinePredictor(Predictor(build_model(cfg.model), cfg, dt=0.4, precision=precision), samples=20)
+    if model is not None and shipped_path(model) is not None:
+        predictor = Predictor.load(model, precision=precision)
+    else:
+        cfg = Config()
+        cfg.model.hidden = cfg.model.decoder_input = hidden
+        predictor = Predictor(build_model(cfg.model), cfg, dt=0.4, precision=precision)
+    online = OnlinePredictor(predictor, samples=20)
     rng = np.random.default_rng(0)
     start, vel = rng.uniform(-10, 10, (agents, 2)), rng.normal(0, 1, (agents, 2))
     state = {"t": 0}
@@ -150,8 +155,6 @@ def predict_csv_seconds(threads: int, rows: int = 10_000, repeats: int = 3) -> d
 
     import pandas as pd
 
-    from bitrap.shipped import shipped_path
-
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         agents, frames = rows // 20, 20
@@ -200,8 +203,8 @@ def kde_univ_seconds(agents: int = 24334, samples: int = 2000, steps: int = 12, 
 
 
 SECTIONS = ("train", "inference", "online", "onnx", "predict", "kde")
-#: decoder widths timed by the online section: eth-ucy-np (256), a middle width, eth-ucy-np-small (32)
-ONLINE_WIDTHS = (256, 64, 32)
+#: (hidden width, shipped model of that width or None) timed by the online section
+ONLINE_MODELS = ((256, "eth-ucy-np"), (64, None), (32, "eth-ucy-np-small"))
 #: (variant, hidden) per inference row; hidden 32 is the size of eth-ucy-np-small
 INFERENCE_MODELS = (("trap_np", 256), ("bitrap_np", 256), ("bitrap_gmm", 256), ("bitrap_d", 256), ("bitrap_np", 32))
 NOTE_START, NOTE_END = "<!-- bitrap:bench:note:{} -->", "<!-- bitrap:bench:note:end -->"
@@ -273,8 +276,10 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
                 torch.set_num_threads(threads)
     if "online" in sections:
         results["online_ms"] = {f"{hidden}_{precision}": online_update_ms(threads, repeats, precision=precision,
-                                                                          hidden=hidden)
-                                for hidden in ONLINE_WIDTHS for precision in ("fp32", "bf16")}
+                                                                          hidden=hidden, model=name)
+                                for hidden, name in ONLINE_MODELS for precision in ("fp32", "bf16")}
+        results["online_models"] = {str(hidden): name if name and shipped_path(name) else "untrained"
+                                    for hidden, name in ONLINE_MODELS}
     if "onnx" in sections:
         results["onnx_ms"] = {v: onnx_latency_ms(v, threads, repeats) for v in ("bitrap_np", "bitrap_gmm")}
     if "predict" in sections:
@@ -344,13 +349,15 @@ def render(results: dict, base: Config, notes: dict[str, str] | None = None) -> 
     if "online_ms" in results:
         lines += [f"## OnlinePredictor update (BiTraP-NP, 50 agents with 8 steps of history, 20 samples each)"
                   f"{_when(when, 'online')}", "",
-                  f"Median ms per `update` on {threads} threads: resampling, features, prediction. Hidden 256 is the "
-                  "size of `eth-ucy-np`, 32 of `eth-ucy-np-small`; bf16 is "
+                  f"Median ms per `update` on {threads} threads: resampling, features, prediction; bf16 is "
                   "`Predictor.load(..., precision='bf16')`.", "",
-                  "| hidden | precision | ms per update |", "|---|---|---|"]
+                  "| hidden | model | precision | ms per update |", "|---|---|---|---|"]
+        models = results.get("online_models", {})
         for key, ms in results["online_ms"].items():
             hidden, precision = key.split("_")
-            lines.append(f"| {hidden} | {precision} | {ms:.1f} |")
+            name = models.get(hidden, "untrained")
+            lines.append(f"| {hidden} | {'untrained BiTraP-NP' if name == 'untrained' else f'`{name}`'} | "
+                         f"{precision} | {ms:.1f} |")
         lines.append("")
         lines += note("online")
     if "onnx_ms" in results:

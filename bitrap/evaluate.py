@@ -21,7 +21,7 @@ from bitrap.metrics import ade_fde, box_errors, constant_velocity, kalman_consta
 from bitrap.models import BiTraP, BiTraPGMM
 
 
-@torch.no_grad()
+@torch.inference_mode()  # cheaper than no_grad for the many small ops of a live update
 def iter_samples(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: int = 20, seed: int = 0,
                  batch_size: int = 256, device: torch.device | str = "cpu", precision: str = "fp32",
                  progress: bool = False, desc: str = "sampling") -> Iterator[tuple[slice, np.ndarray]]:

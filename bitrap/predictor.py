@@ -224,9 +224,10 @@ class OnlinePredictor:
                 track.pop(0)
         for agent in [a for a, tr in self._tracks.items() if frame_time - tr[-1][0] > self.timeout]:
             del self._tracks[agent]
-        rows = [(t, a, x, y) for a, tr in self._tracks.items() for (t, x, y) in tr]
         p = self.predictor
-        ids, hist, skipped = _histories_from_rows(rows, p.dt, p.t_obs, p.min_history, self.max_gap)
+        # Each agent's detections are kept in time order (checked above), so no sorting is needed.
+        ids, hist, skipped = _histories_from_tracks({a: np.asarray(tr) for a, tr in self._tracks.items()},
+                                                    p.dt, p.t_obs, p.min_history, self.max_gap)
         self._calls += 1
         if not ids:
             k = self.samples if p.model.stochastic else 1
@@ -243,13 +244,20 @@ def _histories_from_rows(rows: list[tuple], dt: float, t_obs: int, min_history: 
     by_agent: dict = {}
     for t, a, x, y in rows:
         by_agent.setdefault(a, []).append((t, x, y))
+    return _histories_from_tracks({a: np.array(sorted(pts)) for a, pts in by_agent.items()}, dt, t_obs,
+                                  min_history, max_gap)
+
+
+def _histories_from_tracks(tracks: dict, dt: float, t_obs: int, min_history: int,
+                           max_gap: float) -> tuple[list, list[np.ndarray], dict]:
+    """{agent: (n, 3) time-sorted rows of (time, x, y)} -> ids, histories resampled to dt, skipped."""
     ids, hist, skipped = [], [], {}
-    for agent, pts in by_agent.items():
-        arr = np.array(sorted(pts))
+    for agent, arr in tracks.items():
         t, xy = arr[:, 0], arr[:, 1:]
-        if len(t) > 1 and np.diff(t).max() > max_gap:
-            cut = np.flatnonzero(np.diff(t) > max_gap)[-1] + 1
-            t, xy = t[cut:], xy[cut:]
+        if len(t) > 1:
+            gaps = np.flatnonzero(np.diff(t) > max_gap)
+            if len(gaps):
+                t, xy = t[gaps[-1] + 1:], xy[gaps[-1] + 1:]
         n = min(int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1, t_obs)
         if n < min_history:
             skipped[agent] = f"{n} step(s) of history; needs {min_history}"

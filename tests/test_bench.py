@@ -16,7 +16,7 @@ def test_sections_merge_into_the_existing_figures(tmp_path):
     assert "online" in res["measured"]
     assert all(ms > 0 for ms in res["online_ms"].values())
     text = out.read_text()
-    assert "| fp32 | 91 |" in text and "OnlinePredictor update" in text and "| 32 | bf16 |" in text
+    assert "| fp32 | 91 |" in text and "OnlinePredictor update" in text and "| 32 | `eth-ucy-np-small` | bf16 |" in text
     assert json.loads(out.with_suffix(".json").read_text()) == res
 
 
