@@ -76,7 +76,7 @@ def inference_ms(cfg: Config, agents: int, samples: int, precision: str, repeats
     batch = _random_batch(agents)
     dev = torch.device("cpu")
 
-    @torch.no_grad()
+    @torch.inference_mode()  # as bitrap.evaluate.iter_samples, which every prediction goes through
     def run():
         with autocast(dev, precision):
             model(batch.x, batch.obs_len, samples=samples)
