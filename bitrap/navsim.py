@@ -43,6 +43,7 @@ THRESHOLDS = np.linspace(6.0, -10.0, 161)  # gamma sweep for the drawn curves
 
 # -- candidate paths ------------------------------------------------------------------------------
 CONTROL_READINGS = ("box", "corridor")
+KDE_READINGS = ("per-step", "pooled")
 
 
 def bezier_paths(start: np.ndarray, goal: np.ndarray, n_paths: int, rng: np.random.Generator,
@@ -109,11 +110,10 @@ class Clouds:
     """
 
     def __init__(self, samples: np.ndarray, kde: str = "per-step"):
-        if kde not in ("per-step", "pooled"):
-            raise ValueError(f"kde={kde!r}: expected 'per-step' or 'pooled'")
+        _check_kde(kde)
         s = torch.as_tensor(samples, dtype=torch.float64)
-        self.kde, self.windows, self.steps = kde, s.shape[0], s.shape[2]
         j, k, t = s.shape[:3]
+        self.kde, self.windows, self.steps = kde, j, t
         if kde == "per-step":
             clouds = s.permute(0, 2, 1, 3).reshape(j * t, k, 2)  # cloud index = window * T + step
         else:
@@ -168,13 +168,17 @@ class Clouds:
         return out
 
 
+def _check_kde(kde: str) -> None:
+    if kde not in KDE_READINGS:
+        raise ValueError(f"kde={kde!r}: expected one of {', '.join(KDE_READINGS)}")
+
+
 def collision_scores(paths: np.ndarray, neighbour_samples: np.ndarray, kde: str = "per-step") -> np.ndarray:
     """Max KDE log-density over way-points and neighbours, clipped at SCORE_FLOOR.
 
     paths (P, T, 2); neighbour_samples (J, K, T, 2) predicted futures -> (P,) scores.
     """
-    if kde not in ("per-step", "pooled"):
-        raise ValueError(f"kde={kde!r}: expected 'per-step' or 'pooled'")
+    _check_kde(kde)
     if len(neighbour_samples) == 0:
         return np.full(len(paths), SCORE_FLOOR)
     return Clouds(neighbour_samples, kde).scores(paths)
