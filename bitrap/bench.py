@@ -206,7 +206,13 @@ SECTIONS = ("train", "inference", "online", "onnx", "predict", "kde")
 #: (hidden width, shipped model of that width or None) timed by the online section
 ONLINE_MODELS = ((256, "eth-ucy-np"), (64, None), (32, "eth-ucy-np-small"))
 #: (variant, hidden) per inference row; hidden 32 is the size of eth-ucy-np-small
-INFERENCE_MODELS = (("trap_np", 256), ("bitrap_np", 256), ("bitrap_gmm", 256), ("bitrap_d", 256), ("bitrap_np", 32))
+BWD32 = {"backward_hidden": 32, "backward_input": 32}  # configs/eth_ucy/bitrap_np_bwd32.yaml
+
+#: (row label, model.variant, model.* overrides of the paper-width defaults) per inference row
+INFERENCE_MODELS = (("trap_np", "trap_np", {}), ("bitrap_np", "bitrap_np", {}), ("bitrap_gmm", "bitrap_gmm", {}),
+                    ("bitrap_d", "bitrap_d", {}),
+                    ("bitrap_np-h32", "bitrap_np", {"hidden": 32, "decoder_input": 32}),  # bitrap_np_small.yaml
+                    ("bitrap_np-bwd32", "bitrap_np", BWD32), ("bitrap_gmm-bwd32", "bitrap_gmm", BWD32))
 NOTE_START, NOTE_END = "<!-- bitrap:bench:note:{} -->", "<!-- bitrap:bench:note:end -->"
 
 
@@ -250,19 +256,21 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
     stamp = time.strftime("%Y-%m-%d")
     if "train" in sections:
         results["train_step_ms"] = {}
-        for variant, bom, select in TRAIN_SETTINGS:
+        for variant, bom, select, overrides in TRAIN_SETTINGS:
             for precision in ("fp32", "bf16"):
                 cfg = Config()
                 cfg.model.variant, cfg.model.best_of_many, cfg.model.select_precision = variant, bom, select
-                key = f"{variant}_{bom}{'_all' if select == 'all' else ''}_{precision}"
+                for name, value in overrides.items():
+                    setattr(cfg.model, name, value)
+                key = f"{variant}_{bom}{'_all' if select == 'all' else ''}{'_bwd32' if overrides else ''}_{precision}"
                 results["train_step_ms"][key] = train_step_ms(cfg, precision, max(5, repeats // 2))
     if "inference" in sections:
         results["inference_ms"] = {}
-        for variant, hidden in INFERENCE_MODELS:
+        for label, variant, overrides in INFERENCE_MODELS:
             cfg = Config()
             cfg.model.variant = variant
-            cfg.model.hidden = cfg.model.decoder_input = hidden
-            label = variant if hidden == base.model.hidden else f"{variant}-h{hidden}"
+            for key, value in overrides.items():
+                setattr(cfg.model, key, value)
             for agents, samples in ((1, 20), (1, 2000), (256, 20)):
                 if variant == "bitrap_d" and samples != 20:
                     continue
@@ -298,8 +306,9 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
 
 
 #: (variant, model.best_of_many, model.select_precision) per training-step row
-TRAIN_SETTINGS = (("bitrap_np", "goal", "bf16"), ("bitrap_np", "separate", "bf16"),
-                  ("bitrap_np", "separate", "all"), ("bitrap_gmm", "goal", "bf16"))
+TRAIN_SETTINGS = (("bitrap_np", "goal", "bf16", {}), ("bitrap_np", "separate", "bf16", {}),
+                  ("bitrap_np", "separate", "all", {}), ("bitrap_gmm", "goal", "bf16", {}),
+                  ("bitrap_np", "goal", "bf16", BWD32), ("bitrap_gmm", "goal", "bf16", BWD32))
 
 
 def render(results: dict, base: Config, notes: dict[str, str] | None = None) -> str:
@@ -316,7 +325,9 @@ def render(results: dict, base: Config, notes: dict[str, str] | None = None) -> 
     labels = {("bitrap_np", "goal"): "BiTraP-NP, decode only the goal-selected sample (ours; same gradients)",
               ("bitrap_np", "separate"): "BiTraP-NP, separate minima (no-gradient bf16 pass over all K picks the path)",
               ("bitrap_np", "separate_all"): "BiTraP-NP, separate minima, all K decoded with gradients (official cost)",
-              ("bitrap_gmm", "goal"): f"BiTraP-GMM, all {base.model.components} components enumerated"}
+              ("bitrap_gmm", "goal"): f"BiTraP-GMM, all {base.model.components} components enumerated",
+              ("bitrap_np", "goal_bwd32"): "BiTraP-NP, backward decoder GRU 32 wide (bitrap_np_bwd32.yaml)",
+              ("bitrap_gmm", "goal_bwd32"): "BiTraP-GMM, backward decoder GRU 32 wide, all components"}
     when = results.get("measured", {})
     lines = ["# Benchmarks", "",
              f"Command: `bitrap bench --threads {threads}` (sections: `--sections {','.join(SECTIONS)}`)  ",

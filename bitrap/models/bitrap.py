@@ -23,7 +23,7 @@ from torch import Tensor, nn
 from bitrap.config import ModelConfig, OptimConfig
 from bitrap.data.batch import TrajBatch
 from bitrap.data.features import POSITION_SCALE
-from bitrap.models.parts import BidirectionalDecoder, Encoder, FutureEncoder, GaussianLatent, mlp
+from bitrap.models.parts import BidirectionalDecoder, Encoder, FutureEncoder, GaussianLatent, mlp, mlp_shared_input
 
 
 @dataclass
@@ -49,7 +49,8 @@ class BiTraP(nn.Module):
         z = cfg.latent if self.stochastic else 0
         self.goal_head = mlp([h + z, *cfg.mlp, cfg.output_dim])
         self.decoder = BidirectionalDecoder(h, cfg.decoder_input, cfg.output_dim, horizon,
-                                            backward=cfg.variant != "trap_np", backward_hidden=cfg.backward_hidden)
+                                            backward=cfg.variant != "trap_np", backward_hidden=cfg.backward_hidden,
+                                            backward_input=cfg.backward_input)
 
     @property
     def latent_dim(self) -> int:
@@ -59,8 +60,7 @@ class BiTraP(nn.Module):
     def _goals(self, h: Tensor, z: Tensor | None) -> Tensor:
         if z is None:
             return self.goal_head(h)[:, None]  # (B, 1, 2)
-        hk = h[:, None].expand(-1, z.shape[1], -1)
-        return self.goal_head(torch.cat([hk, z], dim=-1))  # (B, K, 2)
+        return mlp_shared_input(self.goal_head, h, z)  # (B, K, 2)
 
     def forward(self, x: Tensor, obs_len: Tensor, noise: Tensor | None = None, samples: int = 20,
                 generator: torch.Generator | None = None) -> Prediction:

@@ -75,7 +75,8 @@ class BiTraPGMM(nn.Module):
         self.goal_head = mlp([h + c, *cfg.mlp, self.params])  # per block: mean, log-sigma, correlation
         self.decoder = BidirectionalDecoder(h, cfg.decoder_input, cfg.output_dim, horizon,
                                             cond_dim=h + c, out_params=self.params,
-                                            backward_hidden=cfg.backward_hidden)
+                                            backward_hidden=cfg.backward_hidden,
+                                            backward_input=cfg.backward_input)
         self.optim_defaults = OptimConfig()
         self.dt = 0.4  # seconds per step of the integrator; build_model sets it from the data
 
@@ -91,11 +92,12 @@ class BiTraPGMM(nn.Module):
         eye = torch.eye(c, device=h.device, dtype=h.dtype)[None].expand(b, c, c)
         return torch.cat([h[:, None].expand(b, c, -1), eye], dim=-1)
 
-    def _decode(self, cond: Tensor, fwd_rows: Tensor, first: Tensor,
+    def _decode(self, init: Tensor, fwd_rows: Tensor, first: Tensor,
                 eps: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
         """Backward rollout with sampled (or mean, if eps is None) velocity feedback.
 
-        cond (R, H+C) per sample, fwd_rows (R, T, P) forward-decoder part of the step output,
+        init (R, H_bwd) the initial backward state per sample (``decoder.backward_init`` of
+        [h, one-hot z]), fwd_rows (R, T, P) forward-decoder part of the step output,
         first (R, D) the goal sample (residual), eps (R, T, D) or None.
         Returns velocity means (R, T, D), covariances (R, T, nb, 2, 2) and the fed-back velocities (R, T, D).
         """
@@ -108,7 +110,7 @@ class BiTraPGMM(nn.Module):
             fed.append(v)
             return params, v
 
-        params = torch.stack(self.decoder.roll_backward(cond, first, emit), dim=1).float()  # (R, T, P)
+        params = torch.stack(self.decoder.roll_backward(init, first, emit), dim=1).float()  # (R, T, P)
         mu, cov = G.split_blocks(params)
         return mu, cov, torch.stack(fed[::-1], dim=1)
 
@@ -122,10 +124,10 @@ class BiTraPGMM(nn.Module):
             eps = torch.randn(b * c, self.horizon, self.d, device=h.device)
         else:
             first, eps = goal_mu, None
-        flat = cond.reshape(b * c, -1)
+        init = self.decoder.backward_init(cond.reshape(b * c, -1))
         fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, P): once per agent
         fwd_rows = fwd[:, None].expand(b, c, -1, -1).reshape(b * c, self.horizon, -1)
-        vel_mu, vel_cov, _ = self._decode(flat, fwd_rows, first.reshape(b * c, self.d).to(h.dtype), eps)
+        vel_mu, vel_cov, _ = self._decode(init, fwd_rows, first.reshape(b * c, self.d).to(h.dtype), eps)
         vel_mu = vel_mu.view(b, c, self.horizon, self.d)
         vel_cov = vel_cov.view(b, c, self.horizon, -1, 2, 2)
         return Mixture(log_pi, goal_mu, goal_cov, vel_mu, vel_cov,
@@ -157,8 +159,8 @@ class BiTraPGMM(nn.Module):
         fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, P): once per agent
         rows = torch.arange(b, device=dev)[:, None]
         goal = G.sample_blocks(goal_mu[rows, comp], goal_cov[rows, comp], eps_goal)  # (B, K, D)
-        cond = cond_c[rows, comp].reshape(b * k, -1)
-        _, _, vel = self._decode(cond, fwd[:, None].expand(b, k, -1, -1).reshape(b * k, self.horizon, -1),
+        init = self.decoder.backward_init(cond_c)[rows, comp].reshape(b * k, -1)  # per component, then picked
+        _, _, vel = self._decode(init, fwd[:, None].expand(b, k, -1, -1).reshape(b * k, self.horizon, -1),
                                  goal.reshape(b * k, self.d).to(h.dtype),
                                  eps_vel.reshape(b * k, self.horizon, self.d))
         traj = self.dt * vel.view(b, k, self.horizon, self.d).cumsum(2)

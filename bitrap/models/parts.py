@@ -22,6 +22,18 @@ def mlp(sizes: list[int], dropout: float = 0.0) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def mlp_shared_input(net: nn.Sequential, shared: Tensor, per_sample: Tensor) -> Tensor:
+    """``net`` applied to [shared, per_sample] for every sample: (B, A), (B, K, Z) -> (B, K, out).
+
+    Same result as ``net(torch.cat([shared[:, None].expand(-1, K, -1), per_sample], -1))``, but
+    the first layer's product with ``shared`` runs once per agent instead of once per sample
+    (the weight is split by columns: W [s, z] = W_s s + W_z z).
+    """
+    first = net[0]
+    w_shared, w_sample = first.weight.split([shared.shape[-1], per_sample.shape[-1]], dim=1)
+    return net[1:](F.linear(shared, w_shared, first.bias)[:, None] + F.linear(per_sample, w_sample))
+
+
 class Encoder(nn.Module):
     """Observed features -> agent state: Linear + ReLU, then a GRU over the valid steps.
 
@@ -117,23 +129,26 @@ class BidirectionalDecoder(nn.Module):
     backward rollout also sees the mixture component, and each step emits a velocity Gaussian)
     and reuses the two rollouts. The forward rollout always starts from the agent state h.
     ``backward_hidden`` (default H) is the backward GRU's width: it runs once per sample, so it
-    sets the cost of many-sample prediction.
+    sets the cost of many-sample prediction. ``backward_input`` (default ``input_size``) is the
+    width of its input, the embedding of the 2-d value fed back at each step.
     """
 
     def __init__(self, hidden: int, input_size: int, output_dim: int, horizon: int, backward: bool = True,
-                 cond_dim: int | None = None, out_params: int | None = None, backward_hidden: int | None = None):
+                 cond_dim: int | None = None, out_params: int | None = None, backward_hidden: int | None = None,
+                 backward_input: int | None = None):
         super().__init__()
         self.horizon, self.backward = horizon, backward
         cond_dim = cond_dim or hidden
         out_params = out_params or output_dim
         bwd_hidden = backward_hidden or hidden
+        bwd_input = backward_input or input_size
         self.fwd_init = nn.Linear(hidden, hidden)
         self.fwd_input = nn.Linear(hidden, input_size)
         self.fwd_cell = nn.GRUCell(input_size, hidden)
         if backward:
             self.bwd_init = nn.Linear(cond_dim, bwd_hidden)
-            self.bwd_input = nn.Linear(output_dim, input_size)
-            self.bwd_cell = nn.GRUCell(input_size, bwd_hidden)
+            self.bwd_input = nn.Linear(output_dim, bwd_input)
+            self.bwd_cell = nn.GRUCell(bwd_input, bwd_hidden)
             self.out_bwd = nn.Linear(bwd_hidden, out_params)
             self.out_fwd = nn.Linear(hidden, out_params, bias=False)
         else:
@@ -149,13 +164,22 @@ class BidirectionalDecoder(nn.Module):
             states.append(fh)
         return torch.stack(states, 1)
 
-    def roll_backward(self, cond: Tensor, first: Tensor, emit) -> list[Tensor]:
-        """Backward rollout from ``cond`` (R, C) with first input ``first`` (R, 2), steps T..1.
+    def backward_init(self, cond: Tensor) -> Tensor:
+        """Initial backward state from the conditioning state: (..., C) -> (..., H_bwd).
+
+        Computed once per distinct ``cond`` (per agent, or per agent and mixture component) and
+        then repeated over samples, rather than once per sample row.
+        """
+        return F.relu(self.bwd_init(cond))
+
+    def roll_backward(self, init: Tensor, first: Tensor, emit) -> list[Tensor]:
+        """Backward rollout from the initial state ``init`` (R, H_bwd) (see :meth:`backward_init`)
+        with first input ``first`` (R, 2), steps T..1.
 
         ``emit(t, state) -> (output, feedback)`` turns the state at step t into that step's output
         and the 2-d value fed to the next (earlier) step. Returns the outputs in time order 1..T.
         """
-        bh = F.relu(self.bwd_init(cond))
+        bh = init
         inp = F.relu(self.bwd_input(first))
         outs = []
         for t in range(self.horizon - 1, -1, -1):
@@ -172,13 +196,13 @@ class BidirectionalDecoder(nn.Module):
             return self._forward_only(h, goal)
         # Way-point = W_b [backward h] + W_f [forward h]; the forward part is per agent: (B, T, 2).
         fwd_out = self.out_fwd(self.roll_forward(h))
-        cond = h[:, None].expand(b, k, -1).reshape(b * k, -1)
+        init = self.backward_init(h)[:, None].expand(b, k, -1).reshape(b * k, -1)
 
         def emit(t: int, bh: Tensor) -> tuple[Tensor, Tensor]:
             out = self.out_bwd(bh).view(b, k, d) + fwd_out[:, None, t]
             return out, out.reshape(b * k, d)
 
-        return torch.stack(self.roll_backward(cond, goal.reshape(b * k, d), emit), dim=2)  # (B, K, T, 2)
+        return torch.stack(self.roll_backward(init, goal.reshape(b * k, d), emit), dim=2)  # (B, K, T, 2)
 
     def _forward_only(self, h: Tensor, goal: Tensor) -> Tensor:
         b, k, d = goal.shape

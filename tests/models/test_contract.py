@@ -185,12 +185,39 @@ def test_separate_selection_in_bf16_stays_near_the_fp32_minimum():
 @pytest.mark.parametrize("variant", ["bitrap_np", "bitrap_gmm"])
 def test_narrow_backward_decoder_narrows_only_the_per_sample_gru(variant):
     cfg = small_cfg(variant)
-    cfg.model.backward_hidden = 12
+    cfg.model.backward_hidden, cfg.model.backward_input = 12, 6
     model = build_model(cfg.model)
     dec = model.decoder
     assert dec.bwd_cell.hidden_size == 12 and dec.fwd_cell.hidden_size == cfg.model.hidden
+    assert dec.bwd_cell.input_size == 6 and dec.fwd_cell.input_size == cfg.model.decoder_input
     batch = random_batch()
     pred = model(batch.x, batch.obs_len, samples=3)
     assert pred.traj.shape == (5, 3, 12, 2) and torch.isfinite(pred.traj).all()
     model.loss(random_batch(16), step=1000, optim=cfg.optim)["loss"].backward()
     assert dec.bwd_cell.weight_hh.grad is not None and torch.any(dec.bwd_cell.weight_hh.grad != 0)
+
+
+def test_goal_head_split_matches_the_concatenated_input():
+    from bitrap.models.parts import mlp, mlp_shared_input
+    torch.manual_seed(0)
+    net = mlp([7, 5, 3])
+    shared, per_sample = torch.randn(4, 4), torch.randn(4, 6, 3)
+    whole = net(torch.cat([shared[:, None].expand(-1, 6, -1), per_sample], dim=-1))
+    torch.testing.assert_close(mlp_shared_input(net, shared, per_sample), whole)
+
+
+def test_decoder_matches_a_per_sample_rollout():
+    """Sharing the forward rollout and the backward initial state across samples changes nothing."""
+    torch.manual_seed(0)
+    dec = build_model(small_cfg("bitrap_np").model).eval().decoder
+    h, goal = torch.randn(3, 32), torch.randn(3, 5, 2)
+    rows = []
+    for a in range(3):
+        for k in range(5):  # one (agent, sample) at a time, everything computed for that row alone
+            fwd = dec.out_fwd(dec.roll_forward(h[a:a + 1]))  # (1, T, 2)
+
+            def emit(t, bh, fwd=fwd):
+                out = dec.out_bwd(bh) + fwd[:, t]
+                return out, out
+            rows.append(torch.stack(dec.roll_backward(dec.backward_init(h[a:a + 1]), goal[a, k:k + 1], emit), 1))
+    torch.testing.assert_close(dec(h, goal), torch.cat(rows).view(3, 5, 12, 2))
