@@ -48,7 +48,7 @@ class ModelConfig:
     future_hidden: int = 32  # hidden size of the future (recognition) bi-GRU
     decoder_input: int = 256  # width of the decoder GRU-cell inputs
     backward_hidden: int = 0  # width of the backward decoder GRU, the part that runs once per sample
-    # (0 = hidden); a narrow one makes many-sample prediction cheap (configs/eth_ucy/bitrap_np_small.yaml)
+    # (0 = hidden); a narrow one makes many-sample prediction cheap (configs/eth_ucy/bitrap_np_bwd32.yaml)
     backward_input: int = 0  # width of the backward GRU's input (0 = decoder_input)
     dropout: float = 0.25
     k_train: int = 20  # latent samples per agent in the best-of-many training loss
