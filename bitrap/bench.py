@@ -205,7 +205,6 @@ def kde_univ_seconds(agents: int = 24334, samples: int = 2000, steps: int = 12, 
 SECTIONS = ("train", "inference", "online", "onnx", "predict", "kde")
 #: (hidden width, shipped model of that width or None) timed by the online section
 ONLINE_MODELS = ((256, "eth-ucy-np"), (64, None), (32, "eth-ucy-np-small"))
-#: (variant, hidden) per inference row; hidden 32 is the size of eth-ucy-np-small
 BWD32 = {"backward_hidden": 32, "backward_input": 32}  # configs/eth_ucy/bitrap_np_bwd32.yaml
 
 #: (row label, model.variant, model.* overrides of the paper-width defaults) per inference row
@@ -214,6 +213,15 @@ INFERENCE_MODELS = (("trap_np", "trap_np", {}), ("bitrap_np", "bitrap_np", {}), 
                     ("bitrap_np-h32", "bitrap_np", {"hidden": 32, "decoder_input": 32}),  # bitrap_np_small.yaml
                     ("bitrap_np-bwd32", "bitrap_np", BWD32), ("bitrap_gmm-bwd32", "bitrap_gmm", BWD32))
 NOTE_START, NOTE_END = "<!-- bitrap:bench:note:{} -->", "<!-- bitrap:bench:note:end -->"
+
+
+def _model_config(variant: str, overrides: dict) -> Config:
+    """Default (paper-width) config of ``variant`` with ``model.*`` overrides applied."""
+    cfg = Config()
+    cfg.model.variant = variant
+    for key, value in overrides.items():
+        setattr(cfg.model, key, value)
+    return cfg
 
 
 def read_notes(text: str) -> dict[str, str]:
@@ -258,19 +266,14 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
         results["train_step_ms"] = {}
         for variant, bom, select, overrides in TRAIN_SETTINGS:
             for precision in ("fp32", "bf16"):
-                cfg = Config()
-                cfg.model.variant, cfg.model.best_of_many, cfg.model.select_precision = variant, bom, select
-                for name, value in overrides.items():
-                    setattr(cfg.model, name, value)
+                cfg = _model_config(variant, overrides)
+                cfg.model.best_of_many, cfg.model.select_precision = bom, select
                 key = f"{variant}_{bom}{'_all' if select == 'all' else ''}{'_bwd32' if overrides else ''}_{precision}"
                 results["train_step_ms"][key] = train_step_ms(cfg, precision, max(5, repeats // 2))
     if "inference" in sections:
         results["inference_ms"] = {}
         for label, variant, overrides in INFERENCE_MODELS:
-            cfg = Config()
-            cfg.model.variant = variant
-            for key, value in overrides.items():
-                setattr(cfg.model, key, value)
+            cfg = _model_config(variant, overrides)
             for agents, samples in ((1, 20), (1, 2000), (256, 20)):
                 if variant == "bitrap_d" and samples != 20:
                     continue
@@ -305,7 +308,7 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
     return results
 
 
-#: (variant, model.best_of_many, model.select_precision) per training-step row
+#: (variant, model.best_of_many, model.select_precision, model.* overrides) per training-step row
 TRAIN_SETTINGS = (("bitrap_np", "goal", "bf16", {}), ("bitrap_np", "separate", "bf16", {}),
                   ("bitrap_np", "separate", "all", {}), ("bitrap_gmm", "goal", "bf16", {}),
                   ("bitrap_np", "goal", "bf16", BWD32), ("bitrap_gmm", "goal", "bf16", BWD32))
