@@ -206,12 +206,14 @@ SECTIONS = ("train", "inference", "online", "onnx", "predict", "kde")
 #: (hidden width, shipped model of that width or None) timed by the online section
 ONLINE_MODELS = ((256, "eth-ucy-np"), (64, None), (32, "eth-ucy-np-small"))
 BWD32 = {"backward_hidden": 32, "backward_input": 32}  # configs/eth_ucy/bitrap_np_bwd32.yaml
+BWD48 = {"backward_hidden": 48, "backward_input": 48}  # configs/eth_ucy/bitrap_np_bwd48.yaml
 
 #: (row label, model.variant, model.* overrides of the paper-width defaults) per inference row
 INFERENCE_MODELS = (("trap_np", "trap_np", {}), ("bitrap_np", "bitrap_np", {}), ("bitrap_gmm", "bitrap_gmm", {}),
                     ("bitrap_d", "bitrap_d", {}),
                     ("bitrap_np-h32", "bitrap_np", {"hidden": 32, "decoder_input": 32}),  # bitrap_np_small.yaml
-                    ("bitrap_np-bwd32", "bitrap_np", BWD32), ("bitrap_gmm-bwd32", "bitrap_gmm", BWD32))
+                    ("bitrap_np-bwd32", "bitrap_np", BWD32), ("bitrap_np-bwd48", "bitrap_np", BWD48),
+                    ("bitrap_gmm-bwd32", "bitrap_gmm", BWD32))
 NOTE_START, NOTE_END = "<!-- bitrap:bench:note:{} -->", "<!-- bitrap:bench:note:end -->"
 
 
@@ -268,7 +270,8 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
             for precision in ("fp32", "bf16"):
                 cfg = _model_config(variant, overrides)
                 cfg.model.best_of_many, cfg.model.select_precision = bom, select
-                key = f"{variant}_{bom}{'_all' if select == 'all' else ''}{'_bwd32' if overrides else ''}_{precision}"
+                width = f"_bwd{overrides['backward_hidden']}" if overrides else ""
+                key = f"{variant}_{bom}{'_all' if select == 'all' else ''}{width}_{precision}"
                 results["train_step_ms"][key] = train_step_ms(cfg, precision, max(5, repeats // 2))
     if "inference" in sections:
         results["inference_ms"] = {}
@@ -311,7 +314,8 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
 #: (variant, model.best_of_many, model.select_precision, model.* overrides) per training-step row
 TRAIN_SETTINGS = (("bitrap_np", "goal", "bf16", {}), ("bitrap_np", "separate", "bf16", {}),
                   ("bitrap_np", "separate", "all", {}), ("bitrap_gmm", "goal", "bf16", {}),
-                  ("bitrap_np", "goal", "bf16", BWD32), ("bitrap_gmm", "goal", "bf16", BWD32))
+                  ("bitrap_np", "goal", "bf16", BWD32), ("bitrap_np", "goal", "bf16", BWD48),
+                  ("bitrap_gmm", "goal", "bf16", BWD32))
 
 
 def render(results: dict, base: Config, notes: dict[str, str] | None = None) -> str:
@@ -330,6 +334,7 @@ def render(results: dict, base: Config, notes: dict[str, str] | None = None) -> 
               ("bitrap_np", "separate_all"): "BiTraP-NP, separate minima, all K decoded with gradients (official cost)",
               ("bitrap_gmm", "goal"): f"BiTraP-GMM, all {base.model.components} components enumerated",
               ("bitrap_np", "goal_bwd32"): "BiTraP-NP, backward decoder GRU 32 wide (bitrap_np_bwd32.yaml)",
+              ("bitrap_np", "goal_bwd48"): "BiTraP-NP, backward decoder GRU 48 wide (bitrap_np_bwd48.yaml)",
               ("bitrap_gmm", "goal_bwd32"): "BiTraP-GMM, backward decoder GRU 32 wide, all components"}
     when = results.get("measured", {})
     lines = ["# Benchmarks", "",

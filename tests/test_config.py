@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import pytest
 
 from bitrap.config import Config, ConfigError, load_config
@@ -29,3 +31,13 @@ def test_value_checks_and_bad_files(tmp_path):
         load_config(bad)
     with pytest.raises(ConfigError, match="expected key=value"):
         load_config(None, ["optim.lr"])
+
+
+CONFIGS = sorted((Path(__file__).resolve().parents[1] / "configs").rglob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[f"{p.parent.name}/{p.name}" for p in CONFIGS])
+def test_every_shipped_config_loads(path):
+    """Each YAML under configs/ names only known keys with valid values, and round-trips."""
+    cfg = load_config(path)
+    assert Config.from_dict(cfg.to_dict()).to_dict() == cfg.to_dict()
