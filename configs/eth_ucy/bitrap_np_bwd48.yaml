@@ -3,8 +3,9 @@
 # instead of 0.999, 24 epochs and at least 6000 steps instead of 12 and 3000: the rate ends near
 # the same 3e-5). The backward rollout is the only part that runs once per sample, so its width
 # sets the cost of many-sample prediction (docs/benchmarks.md, benchmarks/backward_width.txt).
-# This is the configuration meant to meet both the accuracy and the latency targets of issue 2;
-# docs/results.md says whether it does.
+# It was trained to meet both the accuracy and the latency targets of the foundation issue: it
+# meets the latency (one agent, 2000 samples, about 13-15 ms) and misses the accuracy by
+# 0.002 / 0.019 m (five-scene honest average 0.272 / 0.509; docs/results.md).
 #   bitrap reproduce eth_ucy --model bitrap_np_bwd48 --protocol honest
 # Only what differs from the dataclass defaults (bitrap/config.py) would need to be here; the
 # settings that define the paper's model are repeated for the reader.
@@ -32,7 +33,7 @@ optim:
   batch_size: 128
   # bitrap_np's 12 epochs / 3000 steps at decay 0.999 leave validation ADE still falling by a few
   # mm per epoch at the end (metrics.jsonl of the reproduce runs); this spreads the same decay
-  # over twice the steps. univ (109 steps per epoch) gets 55 epochs from min_steps.
+  # over twice the steps. univ (109 steps per epoch) gets 56 epochs from min_steps.
   epochs: 24
   min_steps: 6000
   grad_clip: 1.0
