@@ -61,6 +61,10 @@ class ModelConfig:
     components: int = 25  # GMM only: categorical latent size (official: 25)
     bi_loss: bool = True  # GMM only: add the backward NLL (False = the paper's "without bi-loss" ablation)
     mi_weight: float = 1.0  # GMM only: weight of the batch mutual information subtracted from the loss
+    log_sigma_min: float = -7.0  # GMM only: floor of the goal and velocity log-sigmas, in model units
+    # (-7: 9e-4 m or m/s on ETH-UCY; JAAD boxes in image fractions per second need a higher floor)
+    goal_log_prob_max: float = 6.0  # GMM only: the goal log-likelihood is clamped at most this (official
+    # code: 6 for 2-d metres; with 4-d boxes in image fractions 6 is reached ~100 px from the goal)
 
 
 @dataclass

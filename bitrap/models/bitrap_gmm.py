@@ -32,8 +32,6 @@ from bitrap.models import gaussian as G
 from bitrap.models.bitrap import Prediction, kl_weight
 from bitrap.models.parts import BidirectionalDecoder, Encoder, FutureEncoder, mlp
 
-GOAL_LOG_PROB_MAX = 6.0  # the goal log-likelihood is clamped at most this (official code)
-
 
 @dataclass
 class Mixture:
@@ -67,6 +65,8 @@ class BiTraPGMM(nn.Module):
         h, c = cfg.hidden, cfg.components
         if cfg.output_dim % 2:
             raise ValueError(f"model.output_dim={cfg.output_dim}: the GMM needs an even size (bivariate blocks)")
+        if not cfg.log_sigma_min < G.LOG_SIGMA_MAX:
+            raise ValueError(f"model.log_sigma_min={cfg.log_sigma_min}: must be below the ceiling {G.LOG_SIGMA_MAX}")
         self.d, self.params = cfg.output_dim, 5 * (cfg.output_dim // 2)
         self.encoder = Encoder(cfg.input_dim, h)
         self.future_encoder = FutureEncoder(cfg.output_dim, h, cfg.future_hidden, cfg.dropout)
@@ -86,6 +86,10 @@ class BiTraPGMM(nn.Module):
         return 0  # noise is drawn inside (component, goal and velocity draws); see forward
 
     # -- shared pieces -------------------------------------------------------------------------
+    def _split(self, params: Tensor) -> tuple[Tensor, Tensor]:
+        """Raw head output (..., 5 nb) -> means (..., D), block covariances (..., nb, 2, 2)."""
+        return G.split_blocks(params, self.cfg.log_sigma_min)
+
     def _cond(self, h: Tensor) -> Tensor:
         """[h, one-hot z] for every component: (B, C, H + C)."""
         b, c = h.shape[0], self.cfg.components
@@ -105,20 +109,20 @@ class BiTraPGMM(nn.Module):
 
         def emit(t: int, bh: Tensor) -> tuple[Tensor, Tensor]:
             params = self.decoder.out_bwd(bh) + fwd_rows[:, t]
-            mu, cov = G.split_blocks(params.float())
+            mu, cov = self._split(params.float())
             v = mu if eps is None else G.sample_blocks(mu, cov, eps[:, t])
             fed.append(v)
             return params, v
 
         params = torch.stack(self.decoder.roll_backward(init, first, emit), dim=1).float()  # (R, T, P)
-        mu, cov = G.split_blocks(params)
+        mu, cov = self._split(params)
         return mu, cov, torch.stack(fed[::-1], dim=1)
 
     def _mixture(self, h: Tensor, log_pi: Tensor, dt: float, sample_feedback: bool) -> Mixture:
         """Enumerate all C components: goal and velocity Gaussians, integrated positions."""
         b, c = h.shape[0], self.cfg.components
         cond = self._cond(h)  # (B, C, H + C)
-        goal_mu, goal_cov = G.split_blocks(self.goal_head(cond).float())
+        goal_mu, goal_cov = self._split(self.goal_head(cond).float())
         if sample_feedback:
             first = G.sample_blocks(goal_mu, goal_cov, torch.randn_like(goal_mu))
             eps = torch.randn(b * c, self.horizon, self.d, device=h.device)
@@ -155,7 +159,7 @@ class BiTraPGMM(nn.Module):
         cdf = log_pi.exp().cumsum(-1)  # (B, C)
         comp = (u[..., None] > cdf[:, None, :]).sum(-1).clamp(max=self.cfg.components - 1)  # (B, K)
         cond_c = self._cond(h)  # (B, C, H + C)
-        goal_mu, goal_cov = G.split_blocks(self.goal_head(cond_c).float())
+        goal_mu, goal_cov = self._split(self.goal_head(cond_c).float())
         fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, P): once per agent
         rows = torch.arange(b, device=dev)[:, None]
         goal = G.sample_blocks(goal_mu[rows, comp], goal_cov[rows, comp], eps_goal)  # (B, K, D)
@@ -195,7 +199,8 @@ class BiTraPGMM(nn.Module):
         log_q = self._log_pi(self.posterior(torch.cat([h, code], -1)), clip)
         log_p = self._log_pi(self.prior(h), clip)
         m = self._mixture(h, log_q, batch.dt, sample_feedback=True)
-        goal_lp = G.mixture_log_prob_blocks(y[:, -1], log_q, m.goal_mu, m.goal_cov).clamp(max=GOAL_LOG_PROB_MAX)
+        goal_lp = G.mixture_log_prob_blocks(y[:, -1], log_q, m.goal_mu, m.goal_cov)
+        goal_lp = goal_lp.clamp(max=self.cfg.goal_log_prob_max)
         fwd_nll = -G.mixture_log_prob_blocks(y, log_q, m.pos_mu, m.pos_cov).sum(-1)  # (B,)
         out = {"goal_nll": -goal_lp.mean(), "fwd_nll": fwd_nll.mean()}
         total = out["goal_nll"] + out["fwd_nll"]

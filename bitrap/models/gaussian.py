@@ -3,6 +3,7 @@
 Covariances are (..., 2, 2) tensors; parameters come as log-sigmas (..., 2) and a correlation
 (...,). Guards (tested): log-sigmas are clamped to [LOG_SIGMA_MIN, LOG_SIGMA_MAX], 1 - rho^2 is
 kept >= ONE_MINUS_RHO2_MIN, determinants >= DET_MIN, log-densities of mixture weights >= LOG_PI_MIN.
+The log-sigma floor is an argument (the GMM passes model.log_sigma_min).
 """
 
 from __future__ import annotations
@@ -18,17 +19,19 @@ DET_MIN = 1e-12
 LOG_PI_MIN = -1e5
 
 
-def covariance(log_sigma: Tensor, rho_raw: Tensor) -> Tensor:
-    """(..., 2) log-sigmas and (...,) unconstrained correlation -> (..., 2, 2) covariance."""
-    s = torch.exp(log_sigma.clamp(LOG_SIGMA_MIN, LOG_SIGMA_MAX))
+def covariance(log_sigma: Tensor, rho_raw: Tensor, log_sigma_min: float = LOG_SIGMA_MIN) -> Tensor:
+    """(..., 2) log-sigmas and (...,) unconstrained correlation -> (..., 2, 2) covariance.
+
+    Log-sigmas are clamped to [log_sigma_min, LOG_SIGMA_MAX]."""
+    s = torch.exp(log_sigma.clamp(log_sigma_min, LOG_SIGMA_MAX))
     rho = torch.tanh(rho_raw).clamp(-math.sqrt(1 - ONE_MINUS_RHO2_MIN), math.sqrt(1 - ONE_MINUS_RHO2_MIN))
     off = rho * s[..., 0] * s[..., 1]
     return torch.stack([torch.stack([s[..., 0] ** 2, off], -1), torch.stack([off, s[..., 1] ** 2], -1)], -2)
 
 
-def split_params(p: Tensor) -> tuple[Tensor, Tensor]:
+def split_params(p: Tensor, log_sigma_min: float = LOG_SIGMA_MIN) -> tuple[Tensor, Tensor]:
     """(..., 5) raw head output [mu(2), log_sigma(2), rho] -> mean (..., 2), covariance (..., 2, 2)."""
-    return p[..., 0:2], covariance(p[..., 2:4], p[..., 4])
+    return p[..., 0:2], covariance(p[..., 2:4], p[..., 4], log_sigma_min)
 
 
 def log_prob(x: Tensor, mu: Tensor, cov: Tensor) -> Tensor:
@@ -59,10 +62,10 @@ def mixture_log_prob(x: Tensor, log_pi: Tensor, mu: Tensor, cov: Tensor) -> Tens
 
 
 # -- D-dimensional outputs as D/2 independent bivariate blocks (e.g. box centre and box size) ------
-def split_blocks(p: Tensor) -> tuple[Tensor, Tensor]:
+def split_blocks(p: Tensor, log_sigma_min: float = LOG_SIGMA_MIN) -> tuple[Tensor, Tensor]:
     """(..., 5 * nb) raw output -> mean (..., 2 * nb), block covariances (..., nb, 2, 2)."""
     nb = p.shape[-1] // 5
-    mu, cov = split_params(p.unflatten(-1, (nb, 5)))  # (..., nb, 2), (..., nb, 2, 2)
+    mu, cov = split_params(p.unflatten(-1, (nb, 5)), log_sigma_min)  # (..., nb, 2), (..., nb, 2, 2)
     return mu.flatten(-2), cov
 
 

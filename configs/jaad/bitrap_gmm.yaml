@@ -18,6 +18,13 @@ model:
   future_hidden: 32
   decoder_input: 256
   dropout: 0.25
+  # Floors in model units (image fractions, per second for velocities): log-sigma >= -4.5 keeps each
+  # velocity sigma above ~0.7 px per frame and each goal sigma above ~21 px (x) / ~12 px (y); the
+  # default -7 let the velocity sigmas fall to ~0.06 px per step on these interpolated annotations.
+  log_sigma_min: -4.5
+  # The official clamp (6) is reached ~100 px from the goal with 4-d boxes in image fractions, which
+  # stops the goal head from learning; 30 is above what the floor above allows.
+  goal_log_prob_max: 30.0
 optim:
   lr: 1.0e-3
   lr_decay: 0.999

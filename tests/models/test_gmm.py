@@ -138,3 +138,27 @@ def test_most_likely_paths_of_boxes_come_back_in_pixels():
         want = denormalise_boxes((model.most_likely(b.x, b.obs_len) + b.last_pos[:, None]).numpy())
     assert ml.shape == (3, 1, 45, 4)
     np.testing.assert_allclose(ml[:, 0], want, rtol=1e-5, atol=1e-3)  # pixel boxes, not model units
+
+
+def test_sigma_floor_and_goal_clamp_come_from_the_config():
+    """model.log_sigma_min floors every goal and velocity sigma; model.goal_log_prob_max caps the goal term."""
+    bt = batch()
+    for floor in (-2.0, -7.0):
+        cfg, model = small_gmm(log_sigma_min=floor)
+        with torch.no_grad():
+            for layer in (model.goal_head[-1], model.decoder.out_fwd, model.decoder.out_bwd):
+                if layer.bias is not None:
+                    layer.bias.fill_(-50.0)  # every raw log-sigma far below the floor
+            m = model.mixture(bt.x, bt.obs_len)
+        for cov in (m.goal_cov, m.vel_cov):
+            var = torch.diagonal(cov, dim1=-2, dim2=-1)
+            torch.testing.assert_close(var.min(), torch.tensor(math.exp(2 * floor)), rtol=1e-4, atol=0)
+    capped = {}
+    for cap in (6.0, -1e6):
+        cfg, model = small_gmm(goal_log_prob_max=cap)
+        torch.manual_seed(0)
+        with torch.no_grad():
+            capped[cap] = float(model.loss(bt, 0, cfg.optim)["goal_nll"])
+    assert capped[-1e6] == pytest.approx(1e6) and capped[6.0] < 1e5  # every agent clamped / none
+    with pytest.raises(ValueError, match="log_sigma_min"):
+        small_gmm(log_sigma_min=5.0)
