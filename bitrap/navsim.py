@@ -12,8 +12,9 @@ robot must go from its last observed position to its true position 12 steps late
   of the way-point under a Gaussian KDE of the neighbour's predicted samples -- either the KDE of
   the time-aligned future step (``kde="per-step"``, default: the label is time-aligned too) or one
   KDE over all steps pooled (``kde="pooled"``, 2000 of the pooled samples). Log-densities are
-  clipped below at ``SCORE_FLOOR`` (= -20, as the KDE-NLL metric); neighbour clouds whose upper
-  bound at a way-point is below the floor are skipped, which is exact under the clip.
+  clipped below at ``SCORE_FLOOR`` (= -20, as the KDE-NLL metric). Computed exactly but lazily: a
+  KDE is evaluated at a way-point only where an upper bound says it could raise the path's maximum
+  (see :meth:`Clouds.scores`).
 * Ground-truth label: collided if the path comes within ``COLLISION_RADIUS`` (0.2 m) of any
   neighbour's true position at the same step.
 * Task 1: safest-path collision rate (SPCR) -- the lowest-score path of each scene (ties broken at
@@ -38,7 +39,9 @@ from bitrap.kde import kernel_covariance
 
 SCORE_FLOOR = -20.0
 COLLISION_RADIUS = 0.2  # metres
-THRESHOLDS = np.linspace(6.0, -10.0, 161)  # gamma sweep for the drawn curves
+THRESHOLDS = np.linspace(6.0, -10.0, 161)
+GRID_CELLS = (8, 32)  # cells per axis of the coarse-to-fine grids whose bounds decide which KDEs to evaluate
+BOUND_SLACK = 1e-9  # added to upper bounds so that rounding never prunes a maximum  # gamma sweep for the drawn curves
 
 
 # -- candidate paths ------------------------------------------------------------------------------
@@ -63,31 +66,46 @@ def bezier_paths(start: np.ndarray, goal: np.ndarray, n_paths: int, rng: np.rand
     length = max(float(np.linalg.norm(d)), 1e-6)
     along = d / length
     across = np.array([-along[1], along[0]])
-    spread = max(0.6 * length, 0.5)
-    dense = np.linspace(0.0, 1.0, 200)
-    out = np.empty((n_paths, steps, 2))
-    for i in range(n_paths):
-        n_ctrl = 1 if i % 2 == 0 else 2
-        if control == "box":
-            ctrl = [rng.uniform(np.minimum(start, goal), np.maximum(start, goal)) for _ in range(n_ctrl)]
-        else:
-            ctrl = [start + rng.uniform(0, 1) * d + rng.uniform(-spread, spread) * across for _ in range(n_ctrl)]
-        pts = np.array([start, *sorted(ctrl, key=lambda c: float((c - start) @ along)), goal])
-        curve = _bezier(pts, dense)
-        seg = np.linalg.norm(np.diff(curve, axis=0), axis=1)
-        arc = np.concatenate([[0.0], np.cumsum(seg)])
-        targets = arc[-1] * np.arange(1, steps + 1) / steps
-        wp = np.stack([np.interp(targets, arc, curve[:, 0]), np.interp(targets, arc, curve[:, 1])], -1)
-        step_len = arc[-1] / steps
-        wp[:-1] += rng.uniform(-jitter, jitter, size=(steps - 1, 2)) * step_len
-        out[i] = wp
-    return out
+    # The draws, in the order of a path-by-path loop: path i takes 2 numbers per control point
+    # (1 control point for even i, 2 for odd i), then 2 x (steps - 1) jitters. One call draws them
+    # all, so the paths are the same as drawing path by path, and a scene costs one call.
+    n_ctrl = np.where(np.arange(n_paths) % 2 == 0, 1, 2)
+    per_path = 2 * n_ctrl + 2 * (steps - 1)
+    offset = np.concatenate([[0], np.cumsum(per_path)[:-1]])
+    u = rng.random(int(per_path.sum()))
+    c1, c2 = u[offset[:, None] + [0, 1]], u[offset[:, None] + np.minimum([2, 3], per_path[:, None] - 1)]
+    if control == "box":
+        lo, hi = np.minimum(start, goal), np.maximum(start, goal)
+        c1, c2 = lo + (hi - lo) * c1, lo + (hi - lo) * c2
+    else:
+        spread = max(0.6 * length, 0.5)
+        c1 = start + c1[:, :1] * d + (-spread + 2 * spread * c1[:, 1:]) * across
+        c2 = start + c2[:, :1] * d + (-spread + 2 * spread * c2[:, 1:]) * across
+    jitter_u = u[(offset + 2 * n_ctrl)[:, None] + np.arange(2 * (steps - 1))].reshape(n_paths, steps - 1, 2)
+    # Cubic curves take their two control points in order along the start-goal line (stable).
+    swap = (n_ctrl == 2) & ((c2 - start) @ along < (c1 - start) @ along)
+    c1, c2 = np.where(swap[:, None], c2, c1), np.where(swap[:, None], c1, c2)
+    t = np.linspace(0.0, 1.0, 200)[None, :, None]
+    quad = (1 - t) ** 2 * start + 2 * t * (1 - t) * c1[:, None] + t**2 * goal
+    cubic = (1 - t) ** 3 * start + 3 * t * (1 - t) ** 2 * c1[:, None] + 3 * t**2 * (1 - t) * c2[:, None] + t**3 * goal
+    curve = np.where((n_ctrl == 1)[:, None, None], quad, cubic)  # (P, 200, 2)
+    arc = np.concatenate([np.zeros((n_paths, 1)), np.cumsum(np.linalg.norm(np.diff(curve, axis=1), axis=-1), 1)], 1)
+    targets = arc[:, -1:] * np.arange(1, steps + 1) / steps  # (P, steps)
+    wp = _interp_rows(targets, arc, curve)
+    step_len = arc[:, -1] / steps
+    wp[:, :-1] += (-jitter + 2 * jitter * jitter_u) * step_len[:, None, None]
+    return wp
 
 
-def _bezier(ctrl: np.ndarray, t: np.ndarray) -> np.ndarray:
-    n = len(ctrl) - 1
-    coef = np.stack([math.comb(n, k) * t**k * (1 - t) ** (n - k) for k in range(n + 1)], -1)  # (len(t), n+1)
-    return coef @ ctrl
+def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """np.interp row by row: x (P, M), increasing xp (P, N), fp (P, N, 2) -> (P, M, 2)."""
+    n = xp.shape[1]
+    hi = np.clip((xp[:, None, :] < x[:, :, None]).sum(-1), 1, n - 1)  # first xp >= x
+    rows = np.arange(len(x))[:, None]
+    x0, x1 = xp[rows, hi - 1], xp[rows, hi]
+    w = np.where(x1 > x0, (x - x0) / np.where(x1 > x0, x1 - x0, 1.0), 1.0)[..., None]
+    out = fp[rows, hi - 1] + w * (fp[rows, hi] - fp[rows, hi - 1])
+    return np.where((x >= xp[:, -1:])[..., None], fp[:, -1:], out)
 
 
 # -- labels and scores ----------------------------------------------------------------------------
@@ -105,8 +123,8 @@ class Clouds:
     samples (J, K, T, 2) of J windows. ``per-step``: one KDE per (window, step), scored at the
     time-aligned way-points; ``pooled``: one KDE per window over 2000 of its K x T samples,
     scored at every way-point. The kernels (Scott bandwidth, full covariance), their Cholesky
-    factors, whitened samples and bounding boxes are computed here, so a window shared by many
-    scenes (every robot of a frame is its neighbours' neighbour) is prepared once.
+    factors, whitened samples and whitened bounding boxes are computed here, so a window shared by
+    many scenes (every robot of a frame is its neighbours' neighbour) is prepared once.
     """
 
     def __init__(self, samples: np.ndarray, kde: str = "per-step"):
@@ -121,51 +139,107 @@ class Clouds:
             clouds = s.reshape(j, k * t, 2)[:, pick]
         cov = kernel_covariance(clouds) + 1e-12 * torch.eye(2, dtype=torch.float64)
         self.n = clouds.shape[1]
-        self.lam_max = torch.linalg.eigvalsh(cov)[:, -1]
         self.log_norm = -math.log(2 * math.pi) - 0.5 * torch.logdet(cov)
-        self.lo, self.hi = clouds.amin(1), clouds.amax(1)  # (G, 2)
         self.chol = torch.linalg.cholesky(cov)
-        self.white = torch.linalg.solve_triangular(self.chol, clouds.transpose(1, 2), upper=False).transpose(1, 2)
+        self.white = self._whiten(torch.arange(len(clouds))[:, None], clouds)  # (G, n, 2): kernel N(0, I)
+        self.lo, self.hi = self.white.amin(1), self.white.amax(1)  # (G, 2) box of the whitened samples
+        self.white_x, self.white_y = self.white[..., 0].contiguous(), self.white[..., 1].contiguous()
+        self.grids = [self._grid(cells) for cells in GRID_CELLS]
+
+    def _grid(self, cells: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Sample counts on a cells x cells grid over each whitened box: (G, cells, cells), with
+        the cells' lower corners (G, cells, 2) and sizes (G, 2)."""
+        g, n = self.white.shape[:2]
+        size = ((self.hi - self.lo) / cells).clamp(min=1e-12)
+        ij = ((self.white - self.lo[:, None]) / size[:, None]).floor().clamp(0, cells - 1).long()  # (G, n, 2)
+        flat = (torch.arange(g)[:, None] * cells + ij[..., 0]) * cells + ij[..., 1]
+        count = torch.bincount(flat.reshape(-1), minlength=g * cells * cells).view(g, cells, cells).double()
+        corner = self.lo[:, None] + torch.arange(cells, dtype=torch.float64)[None, :, None] * size[:, None]
+        return count, corner, size
 
     def scores(self, paths: np.ndarray, windows: np.ndarray | None = None) -> np.ndarray:
         """Collision score of each path: max clipped log-density over its way-points and ``windows``.
 
         paths (P, T, 2); windows: indices of the windows to score against (default all) -> (P,).
+
+        Exact, without evaluating every KDE at every way-point: the log-density of a cloud at a
+        point is at most the kernel's value at the nearest point of the cloud's whitened bounding
+        box. Each path's candidate with the highest bound is evaluated first; only candidates whose
+        bound exceeds that value (and the floor) can raise the maximum, and only they are evaluated.
         """
         p, t, _ = paths.shape
         idx = torch.arange(self.windows) if windows is None else torch.as_tensor(np.asarray(windows), dtype=torch.long)
         if len(idx) == 0:
             return np.full(p, SCORE_FLOOR)
         pts = torch.as_tensor(paths, dtype=torch.float64)
+        # Candidates of each path: (cloud, way-point) pairs, as (P, C) cloud indices and points.
         if self.kde == "per-step":
-            clouds = (idx[:, None] * self.steps + torch.arange(t)[None]).reshape(-1)  # (J * T,)
-            at = pts.permute(1, 0, 2)[None].expand(len(idx), t, p, 2).reshape(len(idx) * t, p, 2)
+            cloud = (idx[:, None] * self.steps + torch.arange(t)[None]).reshape(1, -1).expand(p, -1)  # (P, J*T)
+            at = pts[:, None].expand(p, len(idx), t, 2).reshape(p, -1, 2)  # way-point t for cloud (j, t)
         else:
-            clouds = idx
-            at = pts.reshape(1, p * t, 2).expand(len(idx), p * t, 2)
-        ll = self._clipped_log_density(clouds, at)
-        if self.kde == "per-step":
-            return ll.view(len(idx), t, p).amax(dim=(0, 1)).numpy()
-        return ll.view(len(idx), p, t).amax(dim=(0, 2)).numpy()
+            cloud = idx[:, None].expand(len(idx), t).reshape(1, -1).expand(p, -1)  # (P, J*T)
+            at = pts[:, None].expand(p, len(idx), t, 2).reshape(p, -1, 2)  # every way-point for cloud j
+        white_at = self._whiten(cloud, at)
+        gap = (self.lo[cloud] - white_at).clamp(min=0) + (white_at - self.hi[cloud]).clamp(min=0)
+        box = -0.5 * gap.pow(2).sum(-1) + self.log_norm[cloud]  # (P, C) >= each candidate's log-density
+        # Coarse grid bounds where the box bound is above the floor; each path's candidate with the
+        # highest one is evaluated first, and its value prunes the rest.
+        bound = torch.full_like(box, -math.inf)
+        pi, ci = torch.nonzero(box > SCORE_FLOOR, as_tuple=True)
+        bound[pi, ci] = self._grid_bound(0, cloud[pi, ci], white_at[pi, ci])
+        rows = torch.arange(p)
+        first = bound.argmax(1)
+        best = torch.full((p,), SCORE_FLOOR, dtype=torch.float64)
+        live = bound[rows, first] > SCORE_FLOOR
+        best[live] = self._log_density(cloud[rows, first][live], white_at[rows, first][live]).clamp(min=SCORE_FLOOR)
+        bound[rows, first] = -math.inf
+        for level in range(1, len(self.grids)):  # finer grids for the candidates still in play
+            pi, ci = torch.nonzero(bound > best[:, None], as_tuple=True)
+            bound[pi, ci] = self._grid_bound(level, cloud[pi, ci], white_at[pi, ci])
+        pi, ci = torch.nonzero(bound > best[:, None], as_tuple=True)
+        if len(pi):
+            ll = self._log_density(cloud[pi, ci], white_at[pi, ci])
+            best = best.scatter_reduce(0, pi, ll, reduce="amax")
+        return best.numpy()
 
-    def _clipped_log_density(self, clouds: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
-        """Clipped log-density of (G, M, 2) points under clouds (G,) -> (G, M).
+    def _grid_bound(self, level: int, cloud: torch.Tensor, white_at: torch.Tensor) -> torch.Tensor:
+        """Upper bound on the log-density of each cloud (R,) at its whitened point (R, 2), taking every
+        sample of a grid cell at the cell's nearest point to the query. The squared distance to a
+        cell splits into a row and a column part, so the bound is a bilinear form ex^T count ey."""
+        count, corner, size = (t[cloud] for t in self.grids[level])
+        q = white_at[:, None]  # (R, 1, 2)
+        gap = (corner - q).clamp(min=0) + (q - corner - size[:, None]).clamp(min=0)  # (R, cells, 2)
+        e = -0.5 * gap.pow(2)
+        shift = e.amax(1, keepdim=True)  # exponents relative to the nearest row and column
+        ex, ey = (e - shift).exp().unbind(-1)
+        total = torch.einsum("ri,rij,rj->r", ex, count, ey)
+        return total.log() + shift.sum((1, 2)) - math.log(self.n) + self.log_norm[cloud] + BOUND_SLACK
 
-        A cloud is evaluated exactly only where an upper bound (nearest point of its bounding box,
-        largest kernel variance) can reach the floor; elsewhere the clipped value is the floor.
+    def _whiten(self, cloud: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """Points x (..., 2) in the whitened frame of their clouds (...,): L^-1 x, L lower-triangular."""
+        chol = self.chol[cloud]
+        w0 = x[..., 0] / chol[..., 0, 0]
+        return torch.stack([w0, (x[..., 1] - chol[..., 1, 0] * w0) / chol[..., 1, 1]], -1)
+
+    def _log_density(self, cloud: torch.Tensor, white_at: torch.Tensor) -> torch.Tensor:
+        """Log-density of the KDE of each ``cloud`` (R,) at its whitened point (R, 2) -> (R,).
+
+        Computed elementwise per point (not with torch.cdist, whose matrix-product path rounds a
+        point differently depending on the batch): every path ends at the same goal, so equal
+        scores must come out equal. A point asked for several times is computed once.
         """
-        lo, hi = self.lo[clouds], self.hi[clouds]
-        gap = (lo[:, None] - pts).clamp(min=0) + (pts - hi[:, None]).clamp(min=0)  # (G, M, 2)
-        bound = -0.5 * gap.pow(2).sum(-1) / self.lam_max[clouds, None] + self.log_norm[clouds, None]
-        out = torch.full(pts.shape[:2], SCORE_FLOOR, dtype=torch.float64)
-        need = bound > SCORE_FLOOR
-        for gi in torch.nonzero(need.any(1)).flatten().tolist():
-            c, m = clouds[gi], need[gi]
-            pw = torch.linalg.solve_triangular(self.chol[c], pts[gi][m].T, upper=False).T  # (m, 2)
-            maha = torch.cdist(pw, self.white[c]).pow(2)
-            ll = torch.logsumexp(-0.5 * maha, dim=1) - math.log(self.n) + self.log_norm[c]
-            out[gi, m] = ll.clamp(min=SCORE_FLOOR)
-        return out
+        out = torch.empty(len(cloud), dtype=torch.float64)
+        order = torch.argsort(cloud, stable=True)
+        ids, counts = torch.unique_consecutive(cloud[order], return_counts=True)
+        for c, rows in zip(ids.tolist(), torch.split(order, counts.tolist())):
+            points, inverse = torch.unique(white_at[rows], dim=0, return_inverse=True)
+            dx = points[:, :1] - self.white_x[c]  # (r, n)
+            dy = points[:, 1:] - self.white_y[c]
+            maha = dx.square_().addcmul_(dy, dy)
+            low = maha.amin(1, keepdim=True)
+            ll = maha.sub_(low).mul_(-0.5).exp_().sum(1).log_() - 0.5 * low[:, 0]
+            out[rows] = ll[inverse]
+        return out - math.log(self.n) + self.log_norm[cloud]
 
 
 def _check_kde(kde: str) -> None:

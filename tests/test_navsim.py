@@ -29,6 +29,43 @@ def test_bezier_paths_start_and_end_where_they_must(control):
         assert (paths >= lo - 1e-9).all() and (paths <= hi + 1e-9).all()
 
 
+def _paths_one_by_one(start, goal, n_paths, rng, steps=12, jitter=0.5, control="box"):
+    """The simulation's candidate paths written as a plain loop over paths (the reference)."""
+    import math
+
+    d = goal - start
+    length = max(float(np.linalg.norm(d)), 1e-6)
+    along, spread = d / length, max(0.6 * length, 0.5)
+    across = np.array([-along[1], along[0]])
+    dense = np.linspace(0.0, 1.0, 200)
+    out = np.empty((n_paths, steps, 2))
+    for i in range(n_paths):
+        if control == "box":
+            ctrl = [rng.uniform(np.minimum(start, goal), np.maximum(start, goal)) for _ in range(1 + i % 2)]
+        else:
+            ctrl = [start + rng.uniform(0, 1) * d + rng.uniform(-spread, spread) * across for _ in range(1 + i % 2)]
+        pts = np.array([start, *sorted(ctrl, key=lambda c: float((c - start) @ along)), goal])
+        n = len(pts) - 1
+        curve = np.stack([math.comb(n, k) * dense**k * (1 - dense) ** (n - k) for k in range(n + 1)], -1) @ pts
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(curve, axis=0), axis=1))])
+        targets = arc[-1] * np.arange(1, steps + 1) / steps
+        wp = np.stack([np.interp(targets, arc, curve[:, 0]), np.interp(targets, arc, curve[:, 1])], -1)
+        wp[:-1] += rng.uniform(-jitter, jitter, size=(steps - 1, 2)) * arc[-1] / steps
+        out[i] = wp
+    return out
+
+
+@pytest.mark.parametrize("control", ["box", "corridor"])
+def test_vectorised_paths_equal_the_path_by_path_loop(control):
+    for seed, (start, goal) in enumerate([([1.0, 2.0], [5.0, -1.0]), ([0.0, 0.0], [0.0, 0.0]), ([3, 3], [3.2, 2.9])]):
+        start, goal = np.array(start, float), np.array(goal, float)
+        a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+        got = bezier_paths(start, goal, 31, a, control=control)
+        ref = _paths_one_by_one(start, goal, 31, b, control=control)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+        assert a.random() == b.random()  # the same numbers were drawn
+
+
 def test_unknown_control_reading_is_an_error():
     with pytest.raises(ValueError, match="control='wide'"):
         bezier_paths(np.zeros(2), np.ones(2), 4, np.random.default_rng(0), control="wide")
@@ -66,6 +103,34 @@ def test_path_avoiding_the_predicted_crowd_scores_lowest():
     assert scores[1] < scores[0] and scores[0] > SCORE_FLOOR
     pooled = collision_scores(np.stack([straight, detour]), crowd, kde="pooled")
     assert pooled[1] < pooled[0]
+
+
+@pytest.mark.parametrize("kde", ["per-step", "pooled"])
+def test_scores_equal_scipy_kdes_evaluated_everywhere(kde):
+    """The lazily evaluated score is the max over every way-point and every neighbour's KDE."""
+    from scipy.stats import gaussian_kde
+
+    rng = np.random.default_rng(5)
+    # Three neighbours: two elongated clouds walking across the paths' area, one far away.
+    base = np.stack([np.linspace([0, -2], [6, 2], 12), np.linspace([6, 0], [0, 0.5], 12), np.full((12, 2), 40.0)])
+    samples = base[:, None] + rng.normal(0, 1, (3, 400, 12, 2)) * [0.6, 0.15] * np.linspace(0.2, 1, 12)[:, None]
+    paths = np.concatenate([bezier_paths(np.zeros(2), np.array([6.0, 0.0]), 40, rng),
+                            bezier_paths(np.array([0.0, 8.0]), np.array([6.0, 8.0]), 10, rng)])  # 10 far paths
+    got = collision_scores(paths, samples, kde)
+    if kde == "per-step":
+        ll = np.stack([[gaussian_kde(samples[j, :, t].T).logpdf(paths[:, t].T) for t in range(12)]
+                       for j in range(3)])  # (J, T, P)
+        ref = np.maximum(ll, SCORE_FLOOR).max(axis=(0, 1))
+    else:
+        from bitrap.navsim import Clouds
+
+        pick = np.random.default_rng(0).choice(400 * 12, size=2000, replace=False)
+        pooled = samples.reshape(3, -1, 2)[:, pick]
+        assert Clouds(samples, kde).n == 2000
+        ll = np.stack([gaussian_kde(pooled[j].T).logpdf(paths.reshape(-1, 2).T).reshape(50, 12) for j in range(3)])
+        ref = np.maximum(ll, SCORE_FLOOR).max(axis=(0, 2))
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+    assert (ref[:40] > SCORE_FLOOR).any() and (ref[40:] == SCORE_FLOOR).all()
 
 
 def test_find_scenes_groups_by_file_and_frame():
