@@ -39,9 +39,11 @@ from bitrap.kde import kernel_covariance
 
 SCORE_FLOOR = -20.0
 COLLISION_RADIUS = 0.2  # metres
-THRESHOLDS = np.linspace(6.0, -10.0, 161)
+THRESHOLDS = np.linspace(6.0, -10.0, 161)  # gamma sweep for the drawn curves
 GRID_CELLS = (8, 32)  # cells per axis of the coarse-to-fine grids whose bounds decide which KDEs to evaluate
-BOUND_SLACK = 1e-9  # added to upper bounds so that rounding never prunes a maximum  # gamma sweep for the drawn curves
+# The grid bounds are summed in float32 (half the memory traffic); their relative rounding error is
+# ~1e-6, far below this slack added to every bound, so a bound never falls below the exact value.
+BOUND_SLACK = 1e-4
 
 
 # -- candidate paths ------------------------------------------------------------------------------
@@ -153,7 +155,7 @@ class Clouds:
         size = ((self.hi - self.lo) / cells).clamp(min=1e-12)
         ij = ((self.white - self.lo[:, None]) / size[:, None]).floor().clamp(0, cells - 1).long()  # (G, n, 2)
         flat = (torch.arange(g)[:, None] * cells + ij[..., 0]) * cells + ij[..., 1]
-        count = torch.bincount(flat.reshape(-1), minlength=g * cells * cells).view(g, cells, cells).double()
+        count = torch.bincount(flat.reshape(-1), minlength=g * cells * cells).view(g, cells, cells).float()
         corner = self.lo[:, None] + torch.arange(cells, dtype=torch.float64)[None, :, None] * size[:, None]
         return count, corner, size
 
@@ -211,9 +213,11 @@ class Clouds:
         gap = (corner - q).clamp(min=0) + (q - corner - size[:, None]).clamp(min=0)  # (R, cells, 2)
         e = -0.5 * gap.pow(2)
         shift = e.amax(1, keepdim=True)  # exponents relative to the nearest row and column
-        ex, ey = (e - shift).exp().unbind(-1)
-        total = torch.einsum("ri,rij,rj->r", ex, count, ey)
-        return total.log() + shift.sum((1, 2)) - math.log(self.n) + self.log_norm[cloud] + BOUND_SLACK
+        ex, ey = (e - shift).float().exp().unbind(-1)
+        total = torch.einsum("ri,rij,rj->r", ex, count, ey).double()
+        # A sum that underflows float32 gives no bound: +inf sends the candidate to exact evaluation.
+        log_total = torch.where(total > 0, total.log(), math.inf)
+        return log_total + shift.sum((1, 2)) - math.log(self.n) + self.log_norm[cloud] + BOUND_SLACK
 
     def _whiten(self, cloud: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """Points x (..., 2) in the whitened frame of their clouds (...,): L^-1 x, L lower-triangular."""
