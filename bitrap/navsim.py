@@ -415,7 +415,8 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
         else {"scenes": 0}
     result["all_scenes"] = len(find_scenes(windows)) if max_scenes is not None else len(scenes)
     result.update({"model": cfg.model.variant, "protocol": cfg.data.protocol, "scene": cfg.data.scene,
-                   "samples": samples, "precision": cfg.run.precision, "seconds_predict": round(t_pred, 1),
+                   "samples": samples, "precision": cfg.run.precision, "test_windows": len(windows),
+                   "windows_predicted": len(needed), "seconds_predict": round(t_pred, 1),
                    "seconds_simulate": round(time.perf_counter() - t0, 1), "run_dir": str(run_dir)})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,38 @@
+"""Time of the five-scene robot-navigation simulation per model, from the runs' own navsim.json.
+
+Sums ``seconds_predict`` (drawing 2000 futures for every needed test window) and
+``seconds_simulate`` (paths, KDE scores, labels, metrics) of the per-step, box-reading rows of the
+results table, and extrapolates the scenes run on every n-th frame group (``--max-scenes``) to all
+their scenes: prediction by the share of windows needed, simulation by the share of scenes.
+
+    python benchmarks/navsim_budget.py runs/navsim > benchmarks/navsim_budget.txt
+
+Each navsim.json is written by ``bitrap navsim`` (the command is in its docs/results.md row).
+"""
+
+import json
+import sys
+from pathlib import Path
+
+BUDGET_S = 15 * 60  # the issue's target for all five scenes, one model
+ROWS = {"bitrap_np": ["np_honest_eth_box", "np_honest_hotel", "np_honest_univ", "np_honest_zara1", "np_honest_zara2"],
+        "bitrap_gmm": ["gmm_honest_eth", "gmm_honest_hotel", "gmm_honest_univ", "gmm_honest_zara1", "gmm_honest_zara2"]}
+
+root = Path(sys.argv[1] if len(sys.argv) > 1 else "runs/navsim")
+print("model | scene | scenes run | all scenes | windows predicted | test windows | predict s | simulate s "
+      "| full scene, estimated s")
+for model, dirs in ROWS.items():
+    run_total = full_total = 0.0
+    for d in dirs:
+        r = json.loads((root / d / "navsim.json").read_text())
+        if r["kde"] != "per-step" or r.get("control") != "box":
+            raise SystemExit(f"{d}: expected the per-step, box reading, got {r['kde']}, {r.get('control')}")
+        spent = r["seconds_predict"] + r["seconds_simulate"]
+        windows, needed = r.get("test_windows"), r.get("windows_predicted")
+        scale_pred = windows / needed if windows and needed else r["all_scenes"] / r["scenes"]
+        full = r["seconds_predict"] * scale_pred + r["seconds_simulate"] * r["all_scenes"] / r["scenes"]
+        run_total, full_total = run_total + spent, full_total + full
+        print(f"{model} | {r['scene']} | {r['scenes']} | {r['all_scenes']} | {needed} | {windows} "
+              f"| {r['seconds_predict']:.0f} | {r['seconds_simulate']:.0f} | {full:.0f}")
+    print(f"{model} | all five | as run: {run_total:.0f} s ({run_total / 60:.1f} min) | every scene, estimated: "
+          f"{full_total:.0f} s ({full_total / 60:.1f} min) | budget {BUDGET_S} s")
