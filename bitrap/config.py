@@ -63,6 +63,8 @@ class ModelConfig:
     mi_weight: float = 1.0  # GMM only: weight of the batch mutual information subtracted from the loss
     log_sigma_min: float = -7.0  # GMM only: floor of the goal and velocity log-sigmas, in model units
     # (-7: 9e-4 m or m/s on ETH-UCY; JAAD boxes in image fractions per second need a higher floor)
+    output_unit: float = 1.0  # GMM only: the mixture lives in model units / output_unit, so that its
+    # velocities are O(1) (1 on ETH-UCY: metres; JAAD: 0.01 image fractions, ~19 px across)
     goal_log_prob_max: float = 6.0  # GMM only: the goal log-likelihood is clamped at most this (official
     # code: 6 for 2-d metres; with 4-d boxes in image fractions 6 is reached ~100 px from the goal)
 

@@ -14,6 +14,8 @@ sample per step, and integrates. The forward rollout starts from h alone (once p
 starts from [h, one-hot z], its inputs the reparameterised goal sample, then each step's sampled
 velocity. Loss: goal NLL + forward NLL + backward NLL (velocities
 integrated in reverse from the true goal) + KL weight * max(KL(q||p), floor) - mi_weight * MI.
+The mixture lives in model units / ``model.output_unit`` (chosen so that velocities are O(1)); the
+sampled paths and :meth:`BiTraPGMM.mixture` come back in model units.
 """
 
 from __future__ import annotations
@@ -65,6 +67,8 @@ class BiTraPGMM(nn.Module):
         h, c = cfg.hidden, cfg.components
         if cfg.output_dim % 2:
             raise ValueError(f"model.output_dim={cfg.output_dim}: the GMM needs an even size (bivariate blocks)")
+        if not cfg.output_unit > 0:
+            raise ValueError(f"model.output_unit={cfg.output_unit}: must be positive")
         if not cfg.log_sigma_min < G.LOG_SIGMA_MAX:
             raise ValueError(f"model.log_sigma_min={cfg.log_sigma_min}: must be below the ceiling {G.LOG_SIGMA_MAX}")
         self.d, self.params = cfg.output_dim, 5 * (cfg.output_dim // 2)
@@ -168,13 +172,18 @@ class BiTraPGMM(nn.Module):
                                  goal.reshape(b * k, self.d).to(h.dtype),
                                  eps_vel.reshape(b * k, self.horizon, self.d))
         traj = self.dt * vel.view(b, k, self.horizon, self.d).cumsum(2)
-        return Prediction(goal=goal, traj=traj)
+        u = self.cfg.output_unit
+        return Prediction(goal=u * goal, traj=u * traj)
 
     def mixture(self, x: Tensor, obs_len: Tensor) -> Mixture:
-        """The prior mixture with mean feedback: weights, goal and position Gaussians per component."""
+        """The prior mixture with mean feedback: weights, goal and position Gaussians per component
+        (model units)."""
         h = self.encoder(x, obs_len)
         log_pi = self._log_pi(self.prior(h), zclip(None, self.optim_defaults))
-        return self._mixture(h, log_pi, self.dt, sample_feedback=False)
+        m = self._mixture(h, log_pi, self.dt, sample_feedback=False)
+        u = self.cfg.output_unit
+        return Mixture(m.log_pi, u * m.goal_mu, u**2 * m.goal_cov, u * m.vel_mu, u**2 * m.vel_cov,
+                       u * m.pos_mu, u**2 * m.pos_cov)
 
     def most_likely(self, x: Tensor, obs_len: Tensor, rule: str = "weight") -> Tensor:
         """Mean path of one component: (B, T, D) residual. ``weight``: the highest prior weight
@@ -193,9 +202,9 @@ class BiTraPGMM(nn.Module):
     def loss(self, batch: TrajBatch, step: int, optim: OptimConfig) -> dict[str, Tensor]:
         """Goal NLL + forward NLL + backward NLL + KL term - MI (PROTOCOLS "BiTraP-GMM")."""
         h = self.encoder(batch.x, batch.obs_len)
-        y = batch.y.float()  # (B, T, D)
+        y = batch.y.float() / self.cfg.output_unit  # (B, T, D) in the mixture's unit
         clip = zclip(step, optim)
-        code = self.future_encoder(batch.y / POSITION_SCALE, h)
+        code = self.future_encoder(y / POSITION_SCALE, h)
         log_q = self._log_pi(self.posterior(torch.cat([h, code], -1)), clip)
         log_p = self._log_pi(self.prior(h), clip)
         m = self._mixture(h, log_q, batch.dt, sample_feedback=True)

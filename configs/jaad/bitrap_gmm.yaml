@@ -18,12 +18,14 @@ model:
   future_hidden: 32
   decoder_input: 256
   dropout: 0.25
-  # Floors in model units (image fractions, per second for velocities): log-sigma >= -4.5 keeps each
-  # velocity sigma above ~0.7 px per frame and each goal sigma above ~21 px (x) / ~12 px (y); the
-  # default -7 let the velocity sigmas fall to ~0.06 px per step on these interpolated annotations.
-  log_sigma_min: -4.5
-  # The official clamp (6) is reached ~100 px from the goal with 4-d boxes in image fractions, which
-  # stops the goal head from learning; 30 is above what the floor above allows.
+  # The mixture works in units of 0.01 image fractions (19 px across, 11 px down), where velocities
+  # are O(1) as metres are on ETH-UCY; in image fractions (1.0) the sigmas start ~400 px wide and the
+  # means barely learn (the first run's most-likely path ignored the observed boxes).
+  output_unit: 0.01
+  # In those units: every velocity sigma >= 0.5 unit/s (0.3 px per frame) and every goal sigma >= 0.5
+  # unit (10 px across); the default floor (-7) let the velocity sigmas collapse to ~0.06 px per step.
+  log_sigma_min: -0.7
+  # The official clamp (6) sits near the best goal log-likelihood the floor allows; 30 is above it.
   goal_log_prob_max: 30.0
 optim:
   lr: 1.0e-3

@@ -162,3 +162,28 @@ def test_sigma_floor_and_goal_clamp_come_from_the_config():
     assert capped[-1e6] == pytest.approx(1e6) and capped[6.0] < 1e5  # every agent clamped / none
     with pytest.raises(ValueError, match="log_sigma_min"):
         small_gmm(log_sigma_min=5.0)
+
+
+def test_output_unit_rescales_the_mixture_and_nothing_else():
+    """With output_unit u, the same weights predict u times the paths for targets u times as large."""
+    cfg, one = small_gmm()
+    _, scaled = small_gmm(output_unit=0.01)
+    scaled.load_state_dict(one.state_dict())
+    bt = batch()
+    bt_u = TrajBatch(bt.x, 0.01 * bt.y, bt.obs_len, bt.last_pos, bt.dt)
+    losses = {}
+    for name, model, b in (("one", one, bt), ("scaled", scaled, bt_u)):
+        torch.manual_seed(0)
+        losses[name] = model.loss(b, 50, cfg.optim)
+    for key in ("goal_nll", "fwd_nll", "bwd_nll", "kl"):
+        torch.testing.assert_close(losses["scaled"][key], losses["one"][key])
+    with torch.no_grad():
+        p1 = one(bt.x, bt.obs_len, samples=4, generator=torch.Generator().manual_seed(1))
+        pu = scaled(bt.x, bt.obs_len, samples=4, generator=torch.Generator().manual_seed(1))
+        m1, mu = one.mixture(bt.x, bt.obs_len), scaled.mixture(bt.x, bt.obs_len)
+    torch.testing.assert_close(pu.traj, 0.01 * p1.traj)
+    torch.testing.assert_close(pu.goal, 0.01 * p1.goal)
+    torch.testing.assert_close(mu.pos_mu, 0.01 * m1.pos_mu)
+    torch.testing.assert_close(mu.pos_cov, 1e-4 * m1.pos_cov)
+    with pytest.raises(ValueError, match="output_unit"):
+        small_gmm(output_unit=0.0)
