@@ -20,6 +20,9 @@ class ConfigError(ValueError):
     """Invalid configuration; the message names every offending key."""
 
 
+BOX_FEATURES = {"box": 4, "box_velocity": 8}  # data.box_features -> model input size
+
+
 @dataclass
 class DataConfig:
     """Where the windows come from and how they are cut (data.* keys)."""
@@ -31,6 +34,8 @@ class DataConfig:
     t_fut: int = 12  # predicted steps
     min_history: int = 2  # training windows need >= this many observed steps (val/test always t_obs)
     rotate: bool = True  # training augmentation: rotate each window by one of 24 angles (15 deg apart)
+    box_features: str = "box"  # jaad / pie only, the model input per observed frame: box (centre/size
+    # divided by the image size, 4-d) | box_velocity (8-d: also its backward difference per second x 10)
     sim_agents: int = 600  # simulator only: walkers per split
     frame_step: int = 10  # csv only: frame ids per annotated step
     dt: float = 0.4  # csv only: seconds per annotated step
@@ -132,6 +137,12 @@ class Config:
              "false for first-person boxes (rotation is a bird's-eye augmentation)"),
             (self.data.protocol in ("honest", "legacy"), "data.protocol", self.data.protocol,
              "honest | legacy"),
+            (self.data.box_features in BOX_FEATURES, "data.box_features", self.data.box_features,
+             " | ".join(BOX_FEATURES)),
+            (self.data.source not in ("jaad", "pie") or self.data.box_features not in BOX_FEATURES
+             or self.model.input_dim == BOX_FEATURES[self.data.box_features],
+             "model.input_dim", self.model.input_dim,
+             f"{BOX_FEATURES.get(self.data.box_features)} for data.box_features={self.data.box_features}"),
             (1 <= self.data.min_history <= self.data.t_obs, "data.min_history", self.data.min_history,
              f"1..{self.data.t_obs}"),
             (self.model.variant in ("bitrap_np", "bitrap_gmm", "bitrap_d", "trap_np", "lstm"), "model.variant",

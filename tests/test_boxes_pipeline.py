@@ -76,6 +76,28 @@ def test_jaad_config_trains_and_reports_box_metrics(tmp_path):
     assert png.name.endswith("_boxes.png") and png.stat().st_size > 10_000
 
 
+def test_box_velocity_features_are_backward_differences_of_observed_boxes(tmp_path):
+    from bitrap.data import load_split
+
+    cfg = load_config("configs/jaad/bitrap_np.yaml", [f"data.root={_fake_jaad(tmp_path)}",
+                                                        "data.box_features=box_velocity", "model.input_dim=8"])
+    w = load_split(cfg.data, "test")
+    assert w.features == "box_velocity" and w.subset(slice(0, 2)).features == "box_velocity"
+    x = w.batch(slice(0, 3)).x.numpy()
+    assert x.shape == (3, 15, 8)
+    box = normalise_boxes(w.obs[:3])
+    np.testing.assert_allclose(x[..., :4], box)
+    np.testing.assert_allclose(x[:, 0, 4:], 0.0)
+    np.testing.assert_allclose(x[:, 1:, 4:], np.diff(box, axis=1) * 30 * 10, rtol=1e-4, atol=1e-6)
+    future_changed = w.subset(slice(0, 3))
+    future_changed.fut = future_changed.fut + 100.0  # the input may not depend on the future
+    np.testing.assert_array_equal(future_changed.batch(slice(0, 3)).x.numpy(), x)
+    with pytest.raises(ConfigError, match="model.input_dim"):
+        load_config("configs/jaad/bitrap_np.yaml", ["data.box_features=box_velocity"])
+    with pytest.raises(ConfigError, match="data.box_features"):
+        load_config("configs/jaad/bitrap_np.yaml", ["data.box_features=speed"])
+
+
 def test_reproduce_jaad_writes_table_one_and_box_nll(tmp_path):
     from bitrap.reproduce import reproduce_boxes
 

@@ -31,7 +31,9 @@ def load_split(cfg: DataConfig, split: str, seed: int = 0) -> TrajWindows | BoxW
             from bitrap.data.jaad import load_jaad as load
         else:
             from bitrap.data.pie import load_pie as load
-        return load(root, split, t_obs=cfg.t_obs, t_fut=cfg.t_fut)
+        windows = load(root, split, t_obs=cfg.t_obs, t_fut=cfg.t_fut)
+        windows.features = cfg.box_features
+        return windows
     if cfg.source == "csv":
         from bitrap.data.csv_tracks import load_csv_split
         from bitrap.data.eth_ucy import data_root

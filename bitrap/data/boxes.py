@@ -35,6 +35,8 @@ T_FUT = 45  # predicted boxes (1.5 s)
 STRIDE = 7  # int((1 - overlap 0.5) * T_OBS)
 MIN_TRACK = 61  # official min_track_size: tracks with fewer boxes are dropped
 OCCLUSION_CODES = {"none": 0, "part": 1, "full": 2}  # `occlusion` attribute text -> code
+BOX_VELOCITY_SCALE = 10.0  # box velocity input (image fractions per second) x this: O(0.1-1), as the
+# ETH-UCY velocity input (m/s / 2)
 
 
 @dataclass
@@ -74,6 +76,7 @@ class BoxWindows(WindowsLike):
     frame: np.ndarray  # (N,) int64; frame number of the last observed box
     fps: float = FPS  # frames per second (one box per frame)
     meta: dict = field(default_factory=dict)  # provenance and counts (source, split, skipped boxes/tracks, ...)
+    features: str = "box"  # model input: box | box_velocity (config data.box_features; see batch)
 
     def __post_init__(self) -> None:
         check_rows(self, ("fut", "occlusion", "video", "ped_id", "frame"))
@@ -82,7 +85,7 @@ class BoxWindows(WindowsLike):
         """The windows at ``index`` (an integer or boolean array, or a slice), as a new BoxWindows."""
         return BoxWindows(obs=self.obs[index], fut=self.fut[index], occlusion=self.occlusion[index],
                           video=self.video[index], ped_id=self.ped_id[index], frame=self.frame[index],
-                          fps=self.fps, meta=dict(self.meta))
+                          fps=self.fps, meta=dict(self.meta), features=self.features)
 
     @property
     def dt(self) -> float:
@@ -95,14 +98,25 @@ class BoxWindows(WindowsLike):
     def batch(self, index: np.ndarray | slice, device="cpu"):
         """Model-ready tensors: x (B, T_obs, 4) boxes as centre/size divided by the image size
         (PROTOCOLS: the NP configuration's [0, 1] normalisation), y (B, T_fut, 4) the future in the
-        same unit relative to the last observed box, last_pos (B, 4) that box."""
+        same unit relative to the last observed box, last_pos (B, 4) that box.
+
+        With ``features="box_velocity"`` x is (B, T_obs, 8): each box, then its backward difference
+        from the previous observed box in image fractions per second x BOX_VELOCITY_SCALE (0 at the
+        first frame); observed boxes only, so nothing depends on the future."""
         import torch
 
         from bitrap.data.batch import TrajBatch
 
         obs, fut = normalise_boxes(self.obs[index]), normalise_boxes(self.fut[index])
         last = obs[:, -1]
-        return TrajBatch(x=torch.from_numpy(obs).to(device), y=torch.from_numpy(fut - last[:, None]).to(device),
+        x = obs
+        if self.features == "box_velocity":
+            vel = np.zeros_like(obs)
+            vel[:, 1:] = np.diff(obs, axis=1) * (self.fps * BOX_VELOCITY_SCALE)
+            x = np.concatenate([obs, vel], axis=-1)
+        elif self.features != "box":
+            raise ValueError(f"BoxWindows.features={self.features!r}: expected box | box_velocity")
+        return TrajBatch(x=torch.from_numpy(x).to(device), y=torch.from_numpy(fut - last[:, None]).to(device),
                          obs_len=torch.full((len(obs),), obs.shape[1], dtype=torch.long, device=device),
                          last_pos=torch.from_numpy(last).to(device), dt=self.dt)
 

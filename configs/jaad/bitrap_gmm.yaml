@@ -8,10 +8,15 @@ data:
   t_fut: 45
   min_history: 15
   rotate: false
+  # Unlike the other JAAD configs, the GMM also sees each observed box's velocity (8-d input): with the
+  # boxes alone (4-d) its most-likely path stayed near zero motion whatever the past (validation box ADE
+  # ~50 px for 5 epochs against 21 px for BiTraP-NP); the likelihood loss gives the encoder a weaker
+  # push to find the motion than the NP's best-of-20 L2 does.
+  box_features: box_velocity
 model:
   variant: bitrap_gmm
   components: 25
-  input_dim: 4
+  input_dim: 8
   output_dim: 4
   hidden: 256
   mlp: [128, 64]
