@@ -98,6 +98,18 @@ def test_box_velocity_features_are_backward_differences_of_observed_boxes(tmp_pa
         load_config("configs/jaad/bitrap_np.yaml", ["data.box_features=speed"])
 
 
+def test_jaad_gmm_config_trains_on_box_velocity_inputs(tmp_path):
+    """The shipped JAAD GMM config (8-d inputs, mixture in 0.01 image fractions) trains and evaluates."""
+    small = ["model.hidden=32", "model.mlp=[32,16]", "model.future_hidden=8", "model.decoder_input=16",
+             "model.components=3", "optim.batch_size=8", "optim.epochs=1", "run.eval_samples=4",
+             f"data.root={_fake_jaad(tmp_path)}"]
+    cfg = load_config("configs/jaad/bitrap_gmm.yaml", small)
+    assert cfg.data.box_features == "box_velocity" and cfg.model.input_dim == 8
+    fit(cfg, tmp_path / "run", progress=False)
+    rep = evaluate_run(tmp_path / "run", "test", samples=4, progress=False)
+    assert rep["n_agents"] == 12 and np.isfinite(rep["box"]["mse_45"])
+
+
 def test_reproduce_jaad_writes_table_one_and_box_nll(tmp_path):
     from bitrap.reproduce import reproduce_boxes
 
