@@ -71,7 +71,7 @@ class ModelConfig:
     output_unit: float = 1.0  # GMM only: the mixture lives in model units / output_unit, so that its
     # velocities are O(1) (1 on ETH-UCY: metres; JAAD: 0.01 image fractions, ~19 px across)
     goal_log_prob_max: float = 6.0  # GMM only: the goal log-likelihood is clamped at most this (official
-    # code: 6 for 2-d metres; with 4-d boxes in image fractions 6 is reached ~100 px from the goal)
+    # code: 6 for 2-d metres; 4-d boxes in image fractions exceed it once the goal sigmas are < ~100 px)
 
 
 @dataclass

@@ -30,7 +30,7 @@ model:
   # In those units: every velocity sigma >= 0.5 unit/s (0.3 px per frame) and every goal sigma >= 0.5
   # unit (10 px across); the default floor (-7) let the velocity sigmas collapse to ~0.06 px per step.
   log_sigma_min: -0.7
-  # The official clamp (6) sits near the best goal log-likelihood the floor allows; 30 is above it.
+  # The official clamp of the goal log-likelihood (6) sits below what the floor allows; 30 is above it.
   goal_log_prob_max: 30.0
 optim:
   lr: 1.0e-3
