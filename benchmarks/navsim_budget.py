@@ -3,7 +3,8 @@
 Sums ``seconds_predict`` (drawing 2000 futures for every needed test window) and
 ``seconds_simulate`` (paths, KDE scores, labels, metrics) of the per-step, box-reading rows of the
 results table, and extrapolates the scenes run on every n-th frame group (``--max-scenes``) to all
-their scenes: prediction by the share of windows needed, simulation by the share of scenes.
+their scenes, both parts by the share of scenes run (every window of a frame group with two or more
+windows is one scene and is predicted once; windows alone in their frame are not predicted).
 
     python benchmarks/navsim_budget.py runs/navsim > benchmarks/navsim_budget.txt
 
@@ -29,8 +30,7 @@ for model, dirs in ROWS.items():
             raise SystemExit(f"{d}: expected the per-step, box reading, got {r['kde']}, {r.get('control')}")
         spent = r["seconds_predict"] + r["seconds_simulate"]
         windows, needed = r.get("test_windows"), r.get("windows_predicted")
-        scale_pred = windows / needed if windows and needed else r["all_scenes"] / r["scenes"]
-        full = r["seconds_predict"] * scale_pred + r["seconds_simulate"] * r["all_scenes"] / r["scenes"]
+        full = spent * r["all_scenes"] / r["scenes"]
         run_total, full_total = run_total + spent, full_total + full
         print(f"{model} | {r['scene']} | {r['scenes']} | {r['all_scenes']} | {needed} | {windows} "
               f"| {r['seconds_predict']:.0f} | {r['seconds_simulate']:.0f} | {full:.0f}")
