@@ -166,21 +166,22 @@ class Clouds:
 
         Exact, without evaluating every KDE at every way-point: the log-density of a cloud at a
         point is at most the kernel's value at the nearest point of the cloud's whitened bounding
-        box. Each path's candidate with the highest bound is evaluated first; only candidates whose
-        bound exceeds that value (and the floor) can raise the maximum, and only they are evaluated.
+        box, and tighter bounds come from the coarse-to-fine grids (GRID_CELLS). Each path's candidate
+        with the highest coarse bound is evaluated first; only candidates whose bound exceeds that
+        value (and the floor) can raise the maximum, and only they are evaluated.
         """
         p, t, _ = paths.shape
         idx = torch.arange(self.windows) if windows is None else torch.as_tensor(np.asarray(windows), dtype=torch.long)
         if len(idx) == 0:
             return np.full(p, SCORE_FLOOR)
         pts = torch.as_tensor(paths, dtype=torch.float64)
-        # Candidates of each path: (cloud, way-point) pairs, as (P, C) cloud indices and points.
+        # Candidates of each path: (cloud, way-point) pairs as (P, C) cloud indices and points; pair
+        # (j, t) is way-point t under the KDE of window j at step t (per-step) or over all steps (pooled).
         if self.kde == "per-step":
             cloud = (idx[:, None] * self.steps + torch.arange(t)[None]).reshape(1, -1).expand(p, -1)  # (P, J*T)
-            at = pts[:, None].expand(p, len(idx), t, 2).reshape(p, -1, 2)  # way-point t for cloud (j, t)
         else:
             cloud = idx[:, None].expand(len(idx), t).reshape(1, -1).expand(p, -1)  # (P, J*T)
-            at = pts[:, None].expand(p, len(idx), t, 2).reshape(p, -1, 2)  # every way-point for cloud j
+        at = pts[:, None].expand(p, len(idx), t, 2).reshape(p, -1, 2)  # (P, J*T, 2)
         white_at = self._whiten(cloud, at)
         gap = (self.lo[cloud] - white_at).clamp(min=0) + (white_at - self.hi[cloud]).clamp(min=0)
         box = -0.5 * gap.pow(2).sum(-1) + self.log_norm[cloud]  # (P, C) >= each candidate's log-density
