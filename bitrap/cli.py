@@ -64,7 +64,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--model", default="bitrap_np",
                    help="setting = configs/<benchmark>/<model>.yaml: eth_ucy: bitrap_np, bitrap_np_separate, "
                         "bitrap_gmm, bitrap_gmm_nobiloss, trap_np, bitrap_d; jaad / pie: bitrap_np, bitrap_gmm, "
-                        "bitrap_d, lstm")
+                        "bitrap_d, lstm; jaad also bitrap_np_velocity")
     r.add_argument("--nll", action="store_true", help="also KDE-NLL from 2000 samples per agent")
     r.add_argument("--nll-max-agents", type=int, help="per scene, NLL on every n-th test window so that at "
                    "most this many are scored (default: all on eth_ucy, 1000 on jaad / pie)")
@@ -138,6 +138,8 @@ def _parser() -> argparse.ArgumentParser:
                     "this many scenes (default: all; for univ and zara2, where sampling dominates)")
     nv.add_argument("--results", default="docs/results.md", help="results document whose navsim table gets "
                     "this row ('' to skip)")
+    nv.add_argument("--no-compile", action="store_true",
+                    help="run the KDE kernels eagerly instead of through torch.compile (slower, same results)")
     nv.add_argument("--no-progress", action="store_true")
     nv.add_argument("--device", default="auto")
     nv.add_argument("--out", required=True)
@@ -286,7 +288,7 @@ def _navsim(a) -> int:
 
     r = run_navsim(a.run_dir, a.out, a.scene, a.paths, a.samples, a.repeats, a.seed, a.kde, a.device,
                    progress=not a.no_progress, precision=a.precision, control=a.control,
-                   max_scenes=a.max_scenes)
+                   max_scenes=a.max_scenes, compiled=not a.no_compile)
     if r["scenes"] and a.results:
         from bitrap.navsim import write_table_row
 

@@ -28,6 +28,8 @@ from __future__ import annotations
 import json
 import math
 import time
+import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,8 +53,9 @@ CONTROL_READINGS = ("box", "corridor")
 KDE_READINGS = ("per-step", "pooled")
 
 
-def bezier_paths(start: np.ndarray, goal: np.ndarray, n_paths: int, rng: np.random.Generator,
-                 steps: int = 12, jitter: float = 0.5, control: str = "box") -> np.ndarray:
+def bezier_paths(start: np.ndarray, goal: np.ndarray, n_paths: int,
+                 rng: np.random.Generator | Sequence[np.random.Generator], steps: int = 12, jitter: float = 0.5,
+                 control: str = "box") -> np.ndarray:
     """Random Bezier paths from ``start`` (2,) to ``goal`` (2,): (n_paths, steps, 2) way-points.
 
     Half the curves are quadratic, half cubic. The paper says only "random control points"; two
@@ -61,20 +64,24 @@ def bezier_paths(start: np.ndarray, goal: np.ndarray, n_paths: int, rng: np.rand
     across it within +-0.6 of its length, at least 0.5 m), which bends paths much further.
     Way-points sit at equal arc length; all but the last are jittered by up to +-``jitter`` of the
     step length in each coordinate.
+
+    With a sequence of R generators, each draws its own ``n_paths`` paths exactly as a call with it
+    alone would, and the result is their concatenation: (R * n_paths, steps, 2).
     """
     if control not in CONTROL_READINGS:
         raise ValueError(f"control={control!r}: expected one of {CONTROL_READINGS}")
+    rngs = [rng] if isinstance(rng, np.random.Generator) else list(rng)
     d = goal - start
     length = max(float(np.linalg.norm(d)), 1e-6)
     along = d / length
     across = np.array([-along[1], along[0]])
     # The draws, in the order of a path-by-path loop: path i takes 2 numbers per control point
-    # (1 control point for even i, 2 for odd i), then 2 x (steps - 1) jitters. One call draws them
-    # all, so the paths are the same as drawing path by path, and a scene costs one call.
-    n_ctrl = np.where(np.arange(n_paths) % 2 == 0, 1, 2)
+    # (1 control point for even i, 2 for odd i), then 2 x (steps - 1) jitters. One call per
+    # generator draws them all, so the paths are the same as drawing path by path.
+    n_ctrl = np.tile(np.where(np.arange(n_paths) % 2 == 0, 1, 2), len(rngs))
     per_path = 2 * n_ctrl + 2 * (steps - 1)
+    u = np.concatenate([g.random(int(per_path[:n_paths].sum())) for g in rngs])
     offset = np.concatenate([[0], np.cumsum(per_path)[:-1]])
-    u = rng.random(int(per_path.sum()))
     c1, c2 = u[offset[:, None] + [0, 1]], u[offset[:, None] + np.minimum([2, 3], per_path[:, None] - 1)]
     if control == "box":
         lo, hi = np.minimum(start, goal), np.maximum(start, goal)
@@ -83,15 +90,19 @@ def bezier_paths(start: np.ndarray, goal: np.ndarray, n_paths: int, rng: np.rand
         spread = max(0.6 * length, 0.5)
         c1 = start + c1[:, :1] * d + (-spread + 2 * spread * c1[:, 1:]) * across
         c2 = start + c2[:, :1] * d + (-spread + 2 * spread * c2[:, 1:]) * across
-    jitter_u = u[(offset + 2 * n_ctrl)[:, None] + np.arange(2 * (steps - 1))].reshape(n_paths, steps - 1, 2)
+    n = len(n_ctrl)
+    jitter_u = u[(offset + 2 * n_ctrl)[:, None] + np.arange(2 * (steps - 1))].reshape(n, steps - 1, 2)
     # Cubic curves take their two control points in order along the start-goal line (stable).
     swap = (n_ctrl == 2) & ((c2 - start) @ along < (c1 - start) @ along)
     c1, c2 = np.where(swap[:, None], c2, c1), np.where(swap[:, None], c1, c2)
-    t = np.linspace(0.0, 1.0, 200)[None, :, None]
-    quad = (1 - t) ** 2 * start + 2 * t * (1 - t) * c1[:, None] + t**2 * goal
-    cubic = (1 - t) ** 3 * start + 3 * t * (1 - t) ** 2 * c1[:, None] + 3 * t**2 * (1 - t) * c2[:, None] + t**3 * goal
-    curve = np.where((n_ctrl == 1)[:, None, None], quad, cubic)  # (P, 200, 2)
-    arc = np.concatenate([np.zeros((n_paths, 1)), np.cumsum(np.linalg.norm(np.diff(curve, axis=1), axis=-1), 1)], 1)
+    # A quadratic curve is the cubic with control points (P0, (P0 + 2 P1) / 3, (2 P1 + P2) / 3, P2).
+    quad = (n_ctrl == 1)[:, None]
+    ctrl = np.stack([np.broadcast_to(start, c1.shape), np.where(quad, (start + 2 * c1) / 3, c1),
+                     np.where(quad, (2 * c1 + goal) / 3, c2), np.broadcast_to(goal, c1.shape)], 2)  # (P, 2, 4)
+    curve = ctrl @ _BERNSTEIN3  # (P, 2, 200): x and y rows, contiguous along the curve
+    seg = np.diff(curve, axis=2)
+    arc = np.zeros((n, curve.shape[2]))
+    np.cumsum(np.hypot(seg[:, 0], seg[:, 1]), axis=1, out=arc[:, 1:])
     targets = arc[:, -1:] * np.arange(1, steps + 1) / steps  # (P, steps)
     wp = _interp_rows(targets, arc, curve)
     step_len = arc[:, -1] / steps
@@ -99,15 +110,23 @@ def bezier_paths(start: np.ndarray, goal: np.ndarray, n_paths: int, rng: np.rand
     return wp
 
 
+_T = np.linspace(0.0, 1.0, 200)[:, None]
+# Cubic Bernstein basis at 200 curve parameters: (4, 200).
+_BERNSTEIN3 = np.concatenate([(1 - _T) ** 3, 3 * _T * (1 - _T) ** 2, 3 * _T**2 * (1 - _T), _T**3], 1).T.copy()
+
+
 def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
-    """np.interp row by row: x (P, M), increasing xp (P, N), fp (P, N, 2) -> (P, M, 2)."""
-    n = xp.shape[1]
-    hi = np.clip((xp[:, None, :] < x[:, :, None]).sum(-1), 1, n - 1)  # first xp >= x
-    rows = np.arange(len(x))[:, None]
-    x0, x1 = xp[rows, hi - 1], xp[rows, hi]
-    w = np.where(x1 > x0, (x - x0) / np.where(x1 > x0, x1 - x0, 1.0), 1.0)[..., None]
-    out = fp[rows, hi - 1] + w * (fp[rows, hi] - fp[rows, hi - 1])
-    return np.where((x >= xp[:, -1:])[..., None], fp[:, -1:], out)
+    """np.interp row by row: x (P, M), increasing xp (P, N), fp (P, 2, N) -> (P, M, 2)."""
+    p, n = xp.shape
+    # First xp >= x in each row, by one search over the rows laid end to end, each shifted past the last.
+    shift = 2.0 * max(float(np.abs(xp).max()), float(np.abs(x).max()), 1.0) * np.arange(p)[:, None]
+    hi = np.searchsorted((xp + shift).ravel(), (x + shift).ravel()).reshape(x.shape) - n * np.arange(p)[:, None]
+    hi = np.clip(hi, 1, n - 1)
+    x0, x1 = np.take_along_axis(xp, hi - 1, 1), np.take_along_axis(xp, hi, 1)
+    w = np.where(x1 > x0, (x - x0) / np.where(x1 > x0, x1 - x0, 1.0), 1.0)[:, None]  # (P, 1, M)
+    f0, f1 = np.take_along_axis(fp, (hi - 1)[:, None], 2), np.take_along_axis(fp, hi[:, None], 2)  # (P, 2, M)
+    out = np.where((x >= xp[:, -1:])[:, None], fp[:, :, -1:], f0 + w * (f1 - f0))
+    return out.transpose(0, 2, 1)
 
 
 # -- labels and scores ----------------------------------------------------------------------------
@@ -115,8 +134,9 @@ def collision_labels(paths: np.ndarray, neighbour_gt: np.ndarray, radius: float 
     """paths (P, T, 2), neighbour_gt (J, T, 2) -> (P,) bool: within ``radius`` at the same step."""
     if len(neighbour_gt) == 0:
         return np.zeros(len(paths), bool)
-    dist = np.linalg.norm(paths[:, None] - neighbour_gt[None], axis=-1)  # (P, J, T)
-    return dist.min(axis=(1, 2)) < radius
+    dx = paths[:, None, :, 0] - neighbour_gt[None, :, :, 0]  # (P, J, T)
+    dy = paths[:, None, :, 1] - neighbour_gt[None, :, :, 1]
+    return np.sqrt((dx * dx + dy * dy).min(axis=(1, 2))) < radius
 
 
 class Clouds:
@@ -129,8 +149,9 @@ class Clouds:
     many scenes (every robot of a frame is its neighbours' neighbour) is prepared once.
     """
 
-    def __init__(self, samples: np.ndarray, kde: str = "per-step"):
+    def __init__(self, samples: np.ndarray, kde: str = "per-step", compiled: bool = False):
         _check_kde(kde)
+        self.compiled, self._kernels = compiled, _kernels(compiled)
         s = torch.as_tensor(samples, dtype=torch.float64)
         j, k, t = s.shape[:3]
         self.kde, self.windows, self.steps = kde, j, t
@@ -145,80 +166,98 @@ class Clouds:
         self.chol = torch.linalg.cholesky(cov)
         self.white = self._whiten(torch.arange(len(clouds))[:, None], clouds)  # (G, n, 2): kernel N(0, I)
         self.lo, self.hi = self.white.amin(1), self.white.amax(1)  # (G, 2) box of the whitened samples
+        self.world_lo, self.world_hi = clouds.amin(1), clouds.amax(1)  # (G, 2) box of the samples
+        a, b, c = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+        self.var_max = (a + c) / 2 + torch.sqrt(((a - c) / 2) ** 2 + b**2)  # (G,) kernel's largest eigenvalue
         self.white_x, self.white_y = self.white[..., 0].contiguous(), self.white[..., 1].contiguous()
         self.grids = [self._grid(cells) for cells in GRID_CELLS]
 
-    def _grid(self, cells: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Sample counts on a cells x cells grid over each whitened box: (G, cells, cells), with
-        the cells' lower corners (G, cells, 2) and sizes (G, 2)."""
+    def _grid(self, cells: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sample counts on a cells x cells grid over each whitened box: (G, cells, cells), and the
+        cells' sizes (G, 2); cell (a, b) starts at lo + (a, b) * size."""
         g, n = self.white.shape[:2]
         size = ((self.hi - self.lo) / cells).clamp(min=1e-12)
         ij = ((self.white - self.lo[:, None]) / size[:, None]).floor().clamp(0, cells - 1).long()  # (G, n, 2)
         flat = (torch.arange(g)[:, None] * cells + ij[..., 0]) * cells + ij[..., 1]
         count = torch.bincount(flat.reshape(-1), minlength=g * cells * cells).view(g, cells, cells).float()
-        corner = self.lo[:, None] + torch.arange(cells, dtype=torch.float64)[None, :, None] * size[:, None]
-        return count, corner, size
+        return count, size
 
     def scores(self, paths: np.ndarray, windows: np.ndarray | None = None) -> np.ndarray:
         """Collision score of each path: max clipped log-density over its way-points and ``windows``.
 
         paths (P, T, 2); windows: indices of the windows to score against (default all) -> (P,).
 
-        Exact, without evaluating every KDE at every way-point: the log-density of a cloud at a
-        point is at most the kernel's value at the nearest point of the cloud's whitened bounding
-        box, and tighter bounds come from the coarse-to-fine grids (GRID_CELLS). Each path's candidate
-        with the highest coarse bound is evaluated first; only candidates whose bound exceeds that
-        value (and the floor) can raise the maximum, and only they are evaluated.
+        Exact, without evaluating every KDE at every way-point (branch and bound): the log-density
+        of a cloud at a point is at most the kernel's value at the nearest point of the cloud's
+        whitened bounding box, and tighter bounds come from the coarse-to-fine grids (GRID_CELLS).
+        A way-point that every path shares (the goal) is scored once and is every path's first
+        lower bound. Then, bound by bound, each path's candidate with the highest bound is
+        evaluated, and only candidates whose bound still exceeds the path's best value (and the
+        floor) go on to the next bound and, at the end, to exact evaluation.
         """
         p, t, _ = paths.shape
         idx = torch.arange(self.windows) if windows is None else torch.as_tensor(np.asarray(windows), dtype=torch.long)
-        if len(idx) == 0:
-            return np.full(p, SCORE_FLOOR)
+        best = torch.full((p,), SCORE_FLOOR, dtype=torch.float64)
+        if len(idx) == 0 or p == 0:
+            return best.numpy()
         pts = torch.as_tensor(paths, dtype=torch.float64)
-        # Candidates of each path: (cloud, way-point) pairs as (P, C) cloud indices and points; pair
-        # (j, t) is way-point t under the KDE of window j at step t (per-step) or over all steps (pooled).
-        if self.kde == "per-step":
-            cloud = (idx[:, None] * self.steps + torch.arange(t)[None]).reshape(1, -1).expand(p, -1)  # (P, J*T)
-        else:
-            cloud = idx[:, None].expand(len(idx), t).reshape(1, -1).expand(p, -1)  # (P, J*T)
-        at = pts[:, None].expand(p, len(idx), t, 2).reshape(p, -1, 2)  # (P, J*T, 2)
+        shared = (pts == pts[:1]).all(dim=2).all(dim=0)  # (T,) way-points equal on every path
+        # Candidates: pair (j, s) is way-point s under the KDE of window j at step s (per-step) or
+        # over all steps (pooled); cloud index of each pair, for the given way-point steps.
+        def clouds_at(steps: torch.Tensor) -> torch.Tensor:
+            if self.kde == "per-step":
+                return (idx[:, None] * self.steps + steps[None]).reshape(-1)
+            return idx[:, None].expand(len(idx), len(steps)).reshape(-1)
+
+        steps = torch.arange(t)
+        if shared.any():
+            cloud = clouds_at(steps[shared])
+            at = pts[0, steps[shared]][None].expand(len(idx), -1, 2).reshape(-1, 2)
+            best[:] = self._log_density(cloud, self._whiten(cloud, at)).max().clamp(min=SCORE_FLOOR)
+            steps = steps[~shared]
+            if len(steps) == 0:
+                return best.numpy()
+        # Pairs (j, s) whose cloud is far from every path's way-point s are dropped before the
+        # per-path work: the Mahalanobis distance is at least the Euclidean one over the kernel's
+        # largest standard deviation, and the Euclidean one at least the gap between the cloud's
+        # box and the box of the paths' way-points s.
+        pair_cloud = clouds_at(steps)  # (J x S,), window-major
+        pair_step = steps.repeat(len(idx))
+        lo, hi = pts.amin(0)[pair_step], pts.amax(0)[pair_step]  # (J x S, 2) box of the way-points
+        gap = (self.world_lo[pair_cloud] - hi).clamp(min=0) + (lo - self.world_hi[pair_cloud]).clamp(min=0)
+        far = self.log_norm[pair_cloud] - 0.5 * gap.pow(2).sum(-1) / self.var_max[pair_cloud] + BOUND_SLACK
+        keep = far > best[0]  # every path's best is the same so far
+        if not keep.any():
+            return best.numpy()
+        cloud = pair_cloud[keep][None].expand(p, -1)  # (P, C) candidate clouds
+        at = pts[:, pair_step[keep]]  # (P, C, 2)
         white_at = self._whiten(cloud, at)
         gap = (self.lo[cloud] - white_at).clamp(min=0) + (white_at - self.hi[cloud]).clamp(min=0)
-        box = -0.5 * gap.pow(2).sum(-1) + self.log_norm[cloud]  # (P, C) >= each candidate's log-density
-        # Coarse grid bounds where the box bound is above the floor; each path's candidate with the
-        # highest one is evaluated first, and its value prunes the rest.
-        bound = torch.full_like(box, -math.inf)
-        pi, ci = torch.nonzero(box > SCORE_FLOOR, as_tuple=True)
-        bound[pi, ci] = self._grid_bound(0, cloud[pi, ci], white_at[pi, ci])
+        bound = -0.5 * gap.pow(2).sum(-1) + self.log_norm[cloud]  # (P, C) >= each candidate's log-density
         rows = torch.arange(p)
-        first = bound.argmax(1)
-        best = torch.full((p,), SCORE_FLOOR, dtype=torch.float64)
-        live = bound[rows, first] > SCORE_FLOOR
-        best[live] = self._log_density(cloud[rows, first][live], white_at[rows, first][live]).clamp(min=SCORE_FLOOR)
-        bound[rows, first] = -math.inf
-        for level in range(1, len(self.grids)):  # finer grids for the candidates still in play
+        for level in range(len(self.grids)):
             pi, ci = torch.nonzero(bound > best[:, None], as_tuple=True)
+            if len(pi) == 0:
+                return best.numpy()
             bound[pi, ci] = self._grid_bound(level, cloud[pi, ci], white_at[pi, ci])
+            # Each path's candidate with the highest bound is evaluated; its value prunes the rest.
+            top = bound.argmax(1)
+            live = torch.nonzero(bound[rows, top] > best).flatten()
+            if len(live):
+                ll = self._log_density(cloud[live, top[live]], white_at[live, top[live]])
+                best[live] = torch.maximum(best[live], ll)
+                bound[live, top[live]] = -math.inf
         pi, ci = torch.nonzero(bound > best[:, None], as_tuple=True)
         if len(pi):
-            ll = self._log_density(cloud[pi, ci], white_at[pi, ci])
-            best = best.scatter_reduce(0, pi, ll, reduce="amax")
+            best = best.scatter_reduce(0, pi, self._log_density(cloud[pi, ci], white_at[pi, ci]), reduce="amax")
         return best.numpy()
 
     def _grid_bound(self, level: int, cloud: torch.Tensor, white_at: torch.Tensor) -> torch.Tensor:
         """Upper bound on the log-density of each cloud (R,) at its whitened point (R, 2), taking every
-        sample of a grid cell at the cell's nearest point to the query. The squared distance to a
-        cell splits into a row and a column part, so the bound is a bilinear form ex^T count ey."""
-        count, corner, size = (t[cloud] for t in self.grids[level])
-        q = white_at[:, None]  # (R, 1, 2)
-        gap = (corner - q).clamp(min=0) + (q - corner - size[:, None]).clamp(min=0)  # (R, cells, 2)
-        e = -0.5 * gap.pow(2)
-        shift = e.amax(1, keepdim=True)  # exponents relative to the nearest row and column
-        ex, ey = (e - shift).float().exp().unbind(-1)
-        total = torch.einsum("ri,rij,rj->r", ex, count, ey).double()
-        # A sum that underflows float32 gives no bound: +inf sends the candidate to exact evaluation.
-        log_total = torch.where(total > 0, total.log(), math.inf)
-        return log_total + shift.sum((1, 2)) - math.log(self.n) + self.log_norm[cloud] + BOUND_SLACK
+        sample of a grid cell at the cell's nearest point to the query (see :func:`grid_log_bound`)."""
+        count, size = self.grids[level]
+        log_total = self._kernels["grid"](count, self.lo, size, cloud, white_at)
+        return log_total - math.log(self.n) + self.log_norm[cloud] + BOUND_SLACK
 
     def _whiten(self, cloud: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """Points x (..., 2) in the whitened frame of their clouds (...,): L^-1 x, L lower-triangular."""
@@ -227,24 +266,72 @@ class Clouds:
         return torch.stack([w0, (x[..., 1] - chol[..., 1, 0] * w0) / chol[..., 1, 1]], -1)
 
     def _log_density(self, cloud: torch.Tensor, white_at: torch.Tensor) -> torch.Tensor:
-        """Log-density of the KDE of each ``cloud`` (R,) at its whitened point (R, 2) -> (R,).
-
-        Computed elementwise per point (not with torch.cdist, whose matrix-product path rounds a
-        point differently depending on the batch): every path ends at the same goal, so equal
-        scores must come out equal. A point asked for several times is computed once.
-        """
+        """Log-density of the KDE of each ``cloud`` (R,) at its whitened point (R, 2) -> (R,)."""
+        chunk = 8192 if self.compiled else 256  # eager code materialises (chunk, n) arrays
         out = torch.empty(len(cloud), dtype=torch.float64)
-        order = torch.argsort(cloud, stable=True)
-        ids, counts = torch.unique_consecutive(cloud[order], return_counts=True)
-        for c, rows in zip(ids.tolist(), torch.split(order, counts.tolist())):
-            points, inverse = torch.unique(white_at[rows], dim=0, return_inverse=True)
-            dx = points[:, :1] - self.white_x[c]  # (r, n)
-            dy = points[:, 1:] - self.white_y[c]
-            maha = dx.square_().addcmul_(dy, dy)
-            low = maha.amin(1, keepdim=True)
-            ll = maha.sub_(low).mul_(-0.5).exp_().sum(1).log_() - 0.5 * low[:, 0]
-            out[rows] = ll[inverse]
+        for a in range(0, len(cloud), chunk):
+            out[a:a + chunk] = self._kernels["exact"](self.white_x, self.white_y, cloud[a:a + chunk],
+                                                      white_at[a:a + chunk])
         return out - math.log(self.n) + self.log_norm[cloud]
+
+
+def kernel_log_sum(white_x: torch.Tensor, white_y: torch.Tensor, cloud: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """log sum_i exp(-|q_r - w_ci|^2 / 2) for whitened samples (G, n) (x and y parts), clouds (R,),
+    whitened points q (R, 2) -> (R,).
+
+    Elementwise per point, not with torch.cdist, whose matrix-product path rounds a point
+    differently depending on the batch: a point's value does not depend on what else is evaluated
+    with it, so equal points get equal scores.
+    """
+    dy = q[:, 1:] - white_y[cloud]
+    maha = (q[:, :1] - white_x[cloud]).square_().addcmul_(dy, dy)  # (R, n), in place: eager speed
+    low = maha.amin(1, keepdim=True)
+    return maha.sub_(low).mul_(-0.5).exp_().sum(1).log_() - 0.5 * low[:, 0]
+
+
+def grid_log_bound(count: torch.Tensor, lo: torch.Tensor, size: torch.Tensor, cloud: torch.Tensor,
+                   q: torch.Tensor) -> torch.Tensor:
+    """log sum over the cells of a grid of count x exp(-gap^2 / 2), gap = distance from the whitened
+    point to the cell: at least :func:`kernel_log_sum` of the samples binned into it.
+
+    count (G, c, c) float32 sample counts, lo (G, 2) grid origins, size (G, 2) cell sizes,
+    clouds (R,), points q (R, 2) -> (R,). The squared distance to a cell splits into a row and a
+    column part, so the sum is a bilinear form ex^T count ey. A sum that underflows float32 gives
+    +inf (no bound), which sends the candidate on to exact evaluation.
+    """
+    cells = count.shape[-1]
+    s = size[cloud]  # (R, 2)
+    u = ((q - lo[cloud]) / s)[..., None]  # (R, 2, 1) query in cell units
+    i = torch.arange(cells, dtype=q.dtype, device=q.device)
+    gap = ((i - u).clamp(min=0) + (u - i - 1).clamp(min=0)) * s[..., None]  # (R, 2, cells)
+    e = -0.5 * gap * gap
+    shift = e.amax(2, keepdim=True)  # exponents relative to the nearest row and column
+    w = (e - shift).float().exp()
+    total = (torch.bmm(w[:, 0, None], count[cloud]).squeeze(1) * w[:, 1]).sum(1).double()
+    return torch.where(total > 0, total.log(), math.inf) + shift.sum((1, 2))
+
+
+_COMPILED: dict[str, object] = {}
+
+
+def _kernels(compiled: bool) -> dict:
+    """The two hot kernels, eager or through torch.compile (built once per process)."""
+    eager = {"exact": kernel_log_sum, "grid": grid_log_bound}
+    if not compiled:
+        return eager
+    if not _COMPILED:
+        kernels = {k: torch.compile(f, dynamic=True) for k, f in eager.items()}
+        try:  # compile now, on small inputs, so that a missing C++ compiler shows here
+            w, q = torch.zeros(2, 3, dtype=torch.float64), torch.zeros(3, 2, dtype=torch.float64)
+            c = torch.tensor([0, 1, 1])
+            kernels["exact"](w, w, c, q)
+            kernels["grid"](torch.ones(2, 4, 4), w[:, :2], torch.ones(2, 2, dtype=torch.float64), c, q)
+        except Exception as e:  # noqa: BLE001 -- any backend failure: fall back to the same code, eager
+            warnings.warn(f"navsim: torch.compile failed ({type(e).__name__}: {str(e).splitlines()[0][:200]}); "
+                          "running the KDE kernels eagerly (slower, same results)", stacklevel=3)
+            kernels = eager
+        _COMPILED.update(kernels)
+    return _COMPILED
 
 
 def _check_kde(kde: str) -> None:
@@ -339,9 +426,11 @@ def group_stride(groups: list[np.ndarray], max_scenes: int | None) -> int:
 
 def simulate(windows: TrajWindows, samples: np.ndarray, n_paths: int = 100, repeats: int = 5, seed: int = 0,
              kde: str = "per-step", progress: bool = True, control: str = "box",
-             scenes: list[NavScene] | None = None) -> dict:
+             scenes: list[NavScene] | None = None, compiled: bool = False) -> dict:
     """Run both tasks. samples: (N, K, T, 2) predicted futures of every window, world frame
-    (only the rows of ``scenes``' windows are read; default: every scene of ``windows``)."""
+    (only the rows of ``scenes``' windows are read; default: every scene of ``windows``).
+    ``compiled``: run the KDE kernels through torch.compile (same results to ~1e-15; several
+    times faster, after a one-off compilation of some seconds)."""
     from tqdm import tqdm
 
     scenes = find_scenes(windows) if scenes is None else scenes
@@ -355,17 +444,17 @@ def simulate(windows: TrajWindows, samples: np.ndarray, n_paths: int = 100, repe
     for i, sc in enumerate(tqdm(scenes, desc="navsim", unit="scene", disable=not progress, leave=False)):
         group = np.union1d(sc.neighbours, [sc.robot])
         if members is None or not np.array_equal(group, members):
-            members, clouds = group, Clouds(samples[group], kde)
+            members, clouds = group, Clouds(samples[group], kde, compiled)
         start, goal = windows.obs[sc.robot, -1].astype(float), windows.fut[sc.robot, -1].astype(float)
-        paths = [bezier_paths(start, goal, n_paths, rng, windows.t_fut, control=control) for rng in rngs]
-        scores = clouds.scores(np.concatenate(paths), np.searchsorted(members, sc.neighbours)).reshape(repeats, n_paths)
+        paths = bezier_paths(start, goal, n_paths, rngs, windows.t_fut, control=control)  # (R x P, T, 2)
+        scores = clouds.scores(paths, np.searchsorted(members, sc.neighbours)).reshape(repeats, n_paths)
+        labels = collision_labels(paths, windows.fut[sc.neighbours]).reshape(repeats, n_paths)
         for rep, rng in enumerate(rngs):
-            labels = collision_labels(paths[rep], windows.fut[sc.neighbours])
             lowest = np.flatnonzero(scores[rep] == scores[rep].min())
-            picked_safe[rep, i] = labels[rng.choice(lowest)]
-            picked_random[rep, i] = labels[rng.integers(n_paths)]
+            picked_safe[rep, i] = labels[rep, rng.choice(lowest)]
+            picked_random[rep, i] = labels[rep, rng.integers(n_paths)]
             all_scores[rep].append(scores[rep])
-            all_labels[rep].append(labels)
+            all_labels[rep].append(labels[rep])
     per_repeat = []
     for rep in range(repeats):
         scores, labels = np.concatenate(all_scores[rep]), np.concatenate(all_labels[rep])
@@ -385,7 +474,7 @@ def simulate(windows: TrajWindows, samples: np.ndarray, n_paths: int = 100, repe
 def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n_paths: int = 100,
                samples: int = 2000, repeats: int = 5, seed: int = 0, kde: str = "per-step",
                device: str = "auto", progress: bool = True, precision: str | None = None,
-               control: str = "box", max_scenes: int | None = None) -> dict:
+               control: str = "box", max_scenes: int | None = None, compiled: bool = True) -> dict:
     """``bitrap navsim``: predict every test window of the scene, simulate, write JSON and plots.
 
     ``precision`` (fp32 | bf16) overrides the run's for sampling the neighbours' futures;
@@ -395,6 +484,7 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
     from bitrap.device import resolve_device
     from bitrap.evaluate import sample_futures
 
+    t_start = time.perf_counter()
     model, cfg, _ = load_model(run_dir)
     if precision is not None:
         cfg.run.precision = precision
@@ -412,16 +502,15 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
                                       device=dev, precision=cfg.run.precision, progress=progress)
     t_pred = time.perf_counter() - t0
     t0 = time.perf_counter()
-    result = simulate(windows, pred, n_paths, repeats, seed, kde, progress, control, scenes) if scenes \
+    result = simulate(windows, pred, n_paths, repeats, seed, kde, progress, control, scenes, compiled) if scenes \
         else {"scenes": 0}
     result["all_scenes"] = len(find_scenes(windows)) if max_scenes is not None else len(scenes)
-    result.update({"model": cfg.model.variant, "protocol": cfg.data.protocol, "scene": cfg.data.scene,
+    result.update({"model": model_label(cfg.model), "protocol": cfg.data.protocol, "scene": cfg.data.scene,
                    "samples": samples, "precision": cfg.run.precision, "test_windows": len(windows),
                    "windows_predicted": len(needed), "seconds_predict": round(t_pred, 1),
                    "seconds_simulate": round(time.perf_counter() - t0, 1), "run_dir": str(run_dir)})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "navsim.json").write_text(json.dumps(result, indent=2))
     if scenes:
         from bitrap.plot import plot_navsim_curves, plot_navsim_scene
 
@@ -442,10 +531,25 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
             shown += 1
             if shown == 3:
                 break
+    # Wall time of the whole command from loading the checkpoint: data, sampling, simulation, plots.
+    result["seconds_total"] = round(time.perf_counter() - t_start, 1)
+    tmp = out / ".navsim.json.tmp"
+    tmp.write_text(json.dumps(result, indent=2))
+    tmp.replace(out / "navsim.json")
     return result
 
 
 # -- results table --------------------------------------------------------------------------------
+def model_label(m) -> str:
+    """The variant, plus the widths where they differ from the paper's 256 (``bitrap_np_bwd32``)."""
+    label = m.variant
+    if m.hidden != 256:
+        label += f"_h{m.hidden}"
+    if m.backward_hidden and m.backward_hidden != m.hidden:
+        label += f"_bwd{m.backward_hidden}"
+    return label
+
+
 #: Paper (BiTraP supplementary), per scene: random SPCR, then (SPCR, AUC, AP) for NP and GMM, in %.
 PAPER = {"eth": (0.6, (0.3, 92.3, 24.2), (0.1, 95.5, 26.0)), "hotel": (0.4, (0.1, 86.4, 22.4), (0.0, 91.6, 29.1)),
          "univ": (8.5, (5.8, 81.0, 33.4), (3.6, 87.6, 43.4)), "zara1": (2.4, (0.6, 88.9, 38.6), (0.8, 90.4, 41.6)),
@@ -462,8 +566,9 @@ def table_row(result: dict, command: str) -> str:
 
     paper = PAPER.get(result["scene"])
     ref = "–"
-    if paper and result["model"] in ("bitrap_np", "bitrap_gmm"):
-        spcr, auc, ap = paper[1] if result["model"] == "bitrap_np" else paper[2]
+    family = next((f for f in ("bitrap_np", "bitrap_gmm") if result["model"].startswith(f)), None)
+    if paper and family:
+        spcr, auc, ap = paper[1] if family == "bitrap_np" else paper[2]
         ref = f"{spcr} % / {auc} / {ap} ({paper[0]} %)"
     reading = f"{result['kde']}, {result.get('control', 'corridor')}"
     n = f"{result['scenes']}"

@@ -131,6 +131,28 @@ def test_scores_equal_scipy_kdes_evaluated_everywhere(kde):
         ref = np.maximum(ll, SCORE_FLOOR).max(axis=(0, 2))
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
     assert (ref[:40] > SCORE_FLOOR).any() and (ref[40:] == SCORE_FLOOR).all()
+    # The first 40 paths share their goal, which is then scored once for all of them.
+    np.testing.assert_allclose(collision_scores(paths[:40], samples, kde), ref[:40], rtol=0, atol=1e-9)
+
+
+def test_compiled_kernels_give_the_eager_scores():
+    from bitrap.navsim import Clouds
+
+    rng = np.random.default_rng(8)
+    base = np.stack([np.linspace([0, -2], [6, 2], 12), np.linspace([6, 0], [0, 0.5], 12)])
+    samples = base[:, None] + rng.normal(0, 0.5, (2, 500, 12, 2))
+    paths = bezier_paths(np.zeros(2), np.array([6.0, 0.0]), 30, rng)
+    eager = Clouds(samples).scores(paths)
+    compiled = Clouds(samples, compiled=True).scores(paths)
+    np.testing.assert_allclose(compiled, eager, rtol=0, atol=1e-12)
+    assert (eager > SCORE_FLOOR).sum() > 10
+
+
+def test_paths_of_several_generators_are_their_own_draws_concatenated():
+    start, goal = np.array([1.0, 2.0]), np.array([5.0, -1.0])
+    together = bezier_paths(start, goal, 9, [np.random.default_rng(s) for s in range(3)])
+    apart = np.concatenate([bezier_paths(start, goal, 9, np.random.default_rng(s)) for s in range(3)])
+    np.testing.assert_array_equal(together, apart)
 
 
 def test_find_scenes_groups_by_file_and_frame():
@@ -188,6 +210,19 @@ def test_table_row_says_when_scenes_were_subsampled():
               "auc": stat, "ap40": stat}
     assert "| 300 of 1200 |" in table_row(result, "bitrap navsim x")
     assert "| 1200 |" in table_row({**result, "scenes": 1200}, "bitrap navsim x")
+    # A narrow variant gets its own row and its family's paper numbers; TraP-NP has none.
+    assert "| bitrap_np_bwd32 |" in table_row({**result, "model": "bitrap_np_bwd32"}, "x")
+    assert "5.8 % / 81.0 / 33.4" in table_row({**result, "model": "bitrap_np_bwd32"}, "x")
+    assert "| – |" in table_row({**result, "model": "trap_np"}, "x")
+
+
+def test_model_label_names_the_widths():
+    from bitrap.config import ModelConfig
+    from bitrap.navsim import model_label
+
+    assert model_label(ModelConfig()) == "bitrap_np"
+    assert model_label(ModelConfig(backward_hidden=32, backward_input=32)) == "bitrap_np_bwd32"
+    assert model_label(ModelConfig(variant="bitrap_gmm", hidden=32)) == "bitrap_gmm_h32"
 
 
 @pytest.mark.parametrize("kde", ["per-step", "pooled"])
