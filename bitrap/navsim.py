@@ -482,7 +482,7 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
     from bitrap.checkpoint import load_model
     from bitrap.data import load_split
     from bitrap.device import resolve_device
-    from bitrap.evaluate import sample_futures
+    from bitrap.evaluate import iter_samples
 
     t_start = time.perf_counter()
     model, cfg, _ = load_model(run_dir)
@@ -497,9 +497,10 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
         if scenes else np.zeros(0, int)
     t0 = time.perf_counter()
     pred = np.zeros((len(windows), samples, windows.t_fut, 2), np.float32) if len(needed) else None
-    if len(needed):
-        pred[needed] = sample_futures(model.to(dev), windows.subset(needed), samples, seed, batch_size=16,
-                                      device=dev, precision=cfg.run.precision, progress=progress)
+    if len(needed):  # batch by batch into place: univ's 24k windows x 2000 samples take 4.7 GB once
+        for sl, p in iter_samples(model.to(dev), windows.subset(needed), samples, seed, batch_size=16,
+                                  device=dev, precision=cfg.run.precision, progress=progress):
+            pred[needed[sl]] = p
     t_pred = time.perf_counter() - t0
     t0 = time.perf_counter()
     result = simulate(windows, pred, n_paths, repeats, seed, kde, progress, control, scenes, compiled) if scenes \
