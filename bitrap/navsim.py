@@ -95,14 +95,16 @@ def bezier_paths(start: np.ndarray, goal: np.ndarray, n_paths: int,
     # Cubic curves take their two control points in order along the start-goal line (stable).
     swap = (n_ctrl == 2) & ((c2 - start) @ along < (c1 - start) @ along)
     c1, c2 = np.where(swap[:, None], c2, c1), np.where(swap[:, None], c1, c2)
-    # A quadratic curve is the cubic with control points (P0, (P0 + 2 P1) / 3, (2 P1 + P2) / 3, P2).
-    quad = (n_ctrl == 1)[:, None]
-    ctrl = np.stack([np.broadcast_to(start, c1.shape), np.where(quad, (start + 2 * c1) / 3, c1),
-                     np.where(quad, (2 * c1 + goal) / 3, c2), np.broadcast_to(goal, c1.shape)], 2)  # (P, 2, 4)
-    curve = ctrl @ _BERNSTEIN3  # (P, 2, 200): x and y rows, contiguous along the curve
+    # Each kind of curve from its own Bernstein polynomials (the same arithmetic, operation for
+    # operation, as evaluating both kinds for every path and keeping one).
+    quad = n_ctrl == 1
+    curve = np.empty((n, 2, _T.size))  # (P, 2, 200): x and y rows, contiguous along the curve
+    q1, c1c, c2c = c1[quad][..., None], c1[~quad][..., None], c2[~quad][..., None]
+    curve[quad] = _Q[0] * start[:, None] + _Q[1] * q1 + _Q[2] * goal[:, None]
+    curve[~quad] = _C[0] * start[:, None] + _C[1] * c1c + _C[2] * c2c + _C[3] * goal[:, None]
     seg = np.diff(curve, axis=2)
-    arc = np.zeros((n, curve.shape[2]))
-    np.cumsum(np.hypot(seg[:, 0], seg[:, 1]), axis=1, out=arc[:, 1:])
+    arc = np.zeros((n, _T.size))
+    np.cumsum(np.sqrt(seg[:, 0] * seg[:, 0] + seg[:, 1] * seg[:, 1]), axis=1, out=arc[:, 1:])
     targets = arc[:, -1:] * np.arange(1, steps + 1) / steps  # (P, steps)
     wp = _interp_rows(targets, arc, curve)
     step_len = arc[:, -1] / steps
@@ -110,9 +112,9 @@ def bezier_paths(start: np.ndarray, goal: np.ndarray, n_paths: int,
     return wp
 
 
-_T = np.linspace(0.0, 1.0, 200)[:, None]
-# Cubic Bernstein basis at 200 curve parameters: (4, 200).
-_BERNSTEIN3 = np.concatenate([(1 - _T) ** 3, 3 * _T * (1 - _T) ** 2, 3 * _T**2 * (1 - _T), _T**3], 1).T.copy()
+_T = np.linspace(0.0, 1.0, 200)  # curve parameters at which arc length is measured
+_Q = ((1 - _T) ** 2, 2 * _T * (1 - _T), _T**2)  # quadratic Bernstein polynomials
+_C = ((1 - _T) ** 3, 3 * _T * (1 - _T) ** 2, 3 * _T**2 * (1 - _T), _T**3)  # cubic
 
 
 def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
