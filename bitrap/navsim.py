@@ -123,6 +123,12 @@ def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
     # First xp >= x in each row, by one search over the rows laid end to end, each shifted past the last.
     shift = 2.0 * max(float(np.abs(xp).max()), float(np.abs(x).max()), 1.0) * np.arange(p)[:, None]
     hi = np.searchsorted((xp + shift).ravel(), (x + shift).ravel()).reshape(x.shape) - n * np.arange(p)[:, None]
+    while True:  # the shift's rounding can merge values closer than its ulp: step to the exact index
+        back = (hi > 0) & (np.take_along_axis(xp, np.maximum(hi - 1, 0), 1) >= x)
+        ahead = (hi < n) & (np.take_along_axis(xp, np.minimum(hi, n - 1), 1) < x)
+        if not (back.any() or ahead.any()):
+            break
+        hi = hi - back + ahead
     hi = np.clip(hi, 1, n - 1)
     x0, x1 = np.take_along_axis(xp, hi - 1, 1), np.take_along_axis(xp, hi, 1)
     w = np.where(x1 > x0, (x - x0) / np.where(x1 > x0, x1 - x0, 1.0), 1.0)[:, None]  # (P, 1, M)
