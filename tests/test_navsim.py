@@ -196,6 +196,8 @@ def test_navsim_end_to_end_on_simulated_walkers(tmp_path, tiny_overrides):
     r = run_navsim(run, tmp_path / "nav", n_paths=10, samples=40, repeats=2, progress=False)
     saved = json.loads((tmp_path / "nav" / "navsim.json").read_text())
     assert saved["scenes"] == r["scenes"] == saved["all_scenes"] > 0 and len(saved["per_repeat"]) == 2
+    assert saved["seconds_total"] >= saved["seconds_predict"] + saved["seconds_simulate"] > 0
+    assert saved["model"] == "bitrap_np_h32"  # the tiny model is 32 wide: its rows are not the paper width's
     for key in ("spcr", "spcr_random", "auc", "ap40"):
         assert set(saved[key]) == {"mean", "std"}
     assert (tmp_path / "nav" / "navsim_roc.png").is_file() and (tmp_path / "nav" / "navsim_pr.png").is_file()
