@@ -17,6 +17,7 @@ import importlib.util
 import platform
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -42,8 +43,9 @@ if args.reference:
     spec.loader.exec_module(reference)
     variants.insert(0, (f"reference ({args.reference})", reference, {}))
 
-print(f"# navsim scorer, {args.scene}, {platform.processor() or platform.machine()}, "
-      f"{torch.get_num_threads()} torch threads, torch {torch.__version__}")
+cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")),
+           platform.machine()) if Path("/proc/cpuinfo").exists() else platform.machine()
+print(f"# navsim scorer, {args.scene}, {cpu}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
 print("model | scorer | scenes | neighbours per scene | ms per scene | SPCR % | AUC | AP-40 "
       "| same metrics, every repeat, as the first")
 for name in args.models.split(","):
@@ -51,6 +53,9 @@ for name in args.models.split(","):
     cfg.data.scene = args.scene
     windows = load_split(cfg.data, "test", 0)
     scenes = navsim.find_scenes(windows, args.max_scenes)
+    key = np.char.add(np.char.add(windows.file.astype(str), "#"), windows.frame.astype(str))
+    groups = [m for m in (np.flatnonzero(key == k) for k in np.unique(key)) if len(m) > 1]
+    print(f"# {name}: every {navsim.group_stride(groups, args.max_scenes)}th of {len(groups)} frame groups")
     needed = np.unique(np.concatenate([[s.robot for s in scenes]] + [s.neighbours for s in scenes]))
     pred = np.zeros((len(windows), 2000, windows.t_fut, 2), np.float32)
     pred[needed] = sample_futures(model, windows.subset(needed), 2000, 0, batch_size=16, precision="bf16")
