@@ -336,7 +336,7 @@ def _kernels(compiled: bool) -> dict:
             kernels["grid"](torch.ones(2, 4, 4), w[:, :2], torch.ones(2, 2, dtype=torch.float64), c, q)
         except Exception as e:  # noqa: BLE001 -- any backend failure: fall back to the same code, eager
             warnings.warn(f"navsim: torch.compile failed ({type(e).__name__}: {str(e).splitlines()[0][:200]}); "
-                          "running the KDE kernels eagerly (slower, same results)", stacklevel=3)
+                          "running the KDE kernels eagerly (slower; scores equal to ~1e-15)", stacklevel=3)
             kernels = eager
         _COMPILED.update(kernels)
     return _COMPILED
@@ -437,7 +437,7 @@ def simulate(windows: TrajWindows, samples: np.ndarray, n_paths: int = 100, repe
              scenes: list[NavScene] | None = None, compiled: bool = False) -> dict:
     """Run both tasks. samples: (N, K, T, 2) predicted futures of every window, world frame
     (only the rows of ``scenes``' windows are read; default: every scene of ``windows``).
-    ``compiled``: run the KDE kernels through torch.compile (same results to ~1e-15; several
+    ``compiled``: run the KDE kernels through torch.compile (scores equal to ~1e-15; several
     times faster, after a one-off compilation of some seconds)."""
     from tqdm import tqdm
 
