@@ -139,7 +139,7 @@ def _parser() -> argparse.ArgumentParser:
     nv.add_argument("--results", default="docs/results.md", help="results document whose navsim table gets "
                     "this row ('' to skip)")
     nv.add_argument("--no-compile", action="store_true",
-                    help="run the KDE kernels eagerly instead of through torch.compile (slower; scores equal to ~1e-15)")
+                    help="run the KDE kernels eagerly, not through torch.compile (slower; scores equal to ~1e-15)")
     nv.add_argument("--no-progress", action="store_true")
     nv.add_argument("--device", default="auto")
     nv.add_argument("--out", required=True)
