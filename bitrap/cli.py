@@ -8,6 +8,7 @@ import json
 import logging
 import os
 import sys
+import time
 from pathlib import Path
 
 EXAMPLES = {
@@ -123,8 +124,9 @@ def _parser() -> argparse.ArgumentParser:
     ex.add_argument("--checkpoint", default="best", choices=["best", "last"])
 
     nv = add("navsim", "robot-navigation simulation: safest-path collision rate, ROC and P-R")
-    nv.add_argument("run_dir")
-    nv.add_argument("--scene", help="ETH-UCY test scene (default: the run's)")
+    nv.add_argument("run_dir", nargs="+", help="run directory; several (e.g. the five leave-one-out runs) are "
+                    "simulated one after another in one process, each into OUT/<run folder name>/")
+    nv.add_argument("--scene", help="ETH-UCY test scene (default: the run's; one run only)")
     nv.add_argument("--paths", type=int, default=100)
     nv.add_argument("--samples", type=int, default=2000)
     nv.add_argument("--repeats", type=int, default=5)
@@ -284,23 +286,33 @@ def _export(a) -> int:
 
 
 def _navsim(a) -> int:
-    from bitrap.navsim import run_navsim
+    from bitrap.navsim import run_navsim, write_table_row
 
-    r = run_navsim(a.run_dir, a.out, a.scene, a.paths, a.samples, a.repeats, a.seed, a.kde, a.device,
-                   progress=not a.no_progress, precision=a.precision, control=a.control,
-                   max_scenes=a.max_scenes, compiled=not a.no_compile)
-    if r["scenes"] and a.results:
-        from bitrap.navsim import write_table_row
-
-        write_table_row(Path(a.results), r, "bitrap " + " ".join(sys.argv[1:]))
-        print(f"row written to {a.results}")
-    if r["scenes"]:
-        print(f"{r['scenes']} scenes; SPCR {100 * r['spcr']['mean']:.1f} ± {100 * r['spcr']['std']:.1f} % "
-              f"(random {100 * r['spcr_random']['mean']:.1f} ± {100 * r['spcr_random']['std']:.1f} %), "
-              f"AUC {100 * r['auc']['mean']:.1f}, AP {100 * r['ap40']['mean']:.1f}; "
-              f"collided:free {r['collided_to_free']}")
-    else:
-        print("no scene with more than one pedestrian")
+    runs = [Path(r) for r in a.run_dir]
+    if len(runs) > 1 and a.scene:
+        raise ValueError("--scene works with one run directory only (each run has its own test scene)")
+    if len({r.name for r in runs}) < len(runs):
+        raise ValueError(f"run directories need distinct folder names (their outputs go to {a.out}/<name>): "
+                         f"{', '.join(map(str, runs))}")
+    t0 = time.perf_counter()
+    for run in runs:
+        out = Path(a.out) if len(runs) == 1 else Path(a.out) / run.name
+        r = run_navsim(run, out, a.scene, a.paths, a.samples, a.repeats, a.seed, a.kde, a.device,
+                       progress=not a.no_progress, precision=a.precision, control=a.control,
+                       max_scenes=a.max_scenes, compiled=not a.no_compile)
+        if r["scenes"] and a.results:
+            write_table_row(Path(a.results), r, "bitrap " + " ".join(sys.argv[1:]))
+            print(f"{r['scene']}: row written to {a.results}")
+        if r["scenes"]:
+            print(f"{r['scene']}: {r['scenes']} scenes; SPCR {100 * r['spcr']['mean']:.1f} ± "
+                  f"{100 * r['spcr']['std']:.1f} % (random {100 * r['spcr_random']['mean']:.1f} ± "
+                  f"{100 * r['spcr_random']['std']:.1f} %), AUC {100 * r['auc']['mean']:.1f}, "
+                  f"AP {100 * r['ap40']['mean']:.1f}; collided:free {r['collided_to_free']}; "
+                  f"{r['seconds_total']:.0f} s")
+        else:
+            print(f"{r['scene']}: no scene with more than one pedestrian")
+    if len(runs) > 1:
+        print(f"{len(runs)} runs in {time.perf_counter() - t0:.0f} s")
     return 0
 
 

@@ -486,7 +486,9 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
     """``bitrap navsim``: predict every test window of the scene, simulate, write JSON and plots.
 
     ``precision`` (fp32 | bf16) overrides the run's for sampling the neighbours' futures;
-    ``max_scenes`` keeps every n-th frame group (see :func:`find_scenes`) for the big scenes."""
+    ``max_scenes`` keeps every n-th frame group (see :func:`find_scenes`) for the big scenes;
+    ``compiled``: the model and the KDE kernels through torch.compile (falls back to eager code,
+    with a warning, where it cannot compile)."""
     from bitrap.checkpoint import load_model
     from bitrap.data import load_split
     from bitrap.device import resolve_device
@@ -505,8 +507,11 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
         if scenes else np.zeros(0, int)
     t0 = time.perf_counter()
     pred = np.zeros((len(windows), samples, windows.t_fut, 2), np.float32) if len(needed) else None
+    model = model.to(dev)
+    if compiled and _kernels(True)["exact"] is not kernel_log_sum:  # a compiler works here: the model too
+        model = torch.compile(model, dynamic=True)  # same draws; bf16 roundings may differ from eager
     if len(needed):  # batch by batch into place: univ's 24k windows x 2000 samples take 4.7 GB once
-        for sl, p in iter_samples(model.to(dev), windows.subset(needed), samples, seed, batch_size=16,
+        for sl, p in iter_samples(model, windows.subset(needed), samples, seed, batch_size=16,
                                   device=dev, precision=cfg.run.precision, progress=progress):
             pred[needed[sl]] = p
     t_pred = time.perf_counter() - t0

@@ -193,7 +193,7 @@ def test_navsim_end_to_end_on_simulated_walkers(tmp_path, tiny_overrides):
 
     run = tmp_path / "run"
     fit(load_config(None, [*tiny_overrides, "data.sim_agents=12", "optim.epochs=1"]), run, progress=False)
-    r = run_navsim(run, tmp_path / "nav", n_paths=10, samples=40, repeats=2, progress=False)
+    r = run_navsim(run, tmp_path / "nav", n_paths=10, samples=40, repeats=2, progress=False, compiled=False)
     saved = json.loads((tmp_path / "nav" / "navsim.json").read_text())
     assert saved["scenes"] == r["scenes"] == saved["all_scenes"] > 0 and len(saved["per_repeat"]) == 2
     assert saved["seconds_total"] >= saved["seconds_predict"] + saved["seconds_simulate"] > 0
@@ -260,3 +260,24 @@ def test_batched_simulation_equals_the_repeat_by_repeat_loop(kde):
         assert abs(rep_got["auc"] - roc_auc(lab, s)) < 1e-12 and lab.any()
         assert abs(rep_got["ap40"] - average_precision_40(lab, s)) < 1e-12
         assert rep_got["curves"] == curves(lab, s)
+
+
+def test_navsim_command_runs_several_runs_in_one_process(tmp_path, tiny_np_run, capsys):
+    import json
+    import shutil
+
+    from bitrap.cli import main
+
+    a, b = tmp_path / "eth", tmp_path / "hotel"
+    shutil.copytree(tiny_np_run, a)
+    shutil.copytree(tiny_np_run, b)
+    results = tmp_path / "results.md"
+    args = ["navsim", str(a), str(b), "--out", str(tmp_path / "nav"), "--paths", "5", "--samples", "30",
+            "--repeats", "1", "--results", str(results), "--no-compile", "--no-progress"]
+    assert main(args) == 0
+    for name in ("eth", "hotel"):
+        saved = json.loads((tmp_path / "nav" / name / "navsim.json").read_text())
+        assert saved["scenes"] > 0 and saved["run_dir"] == str(tmp_path / name)
+    assert "bitrap_np_h32" in results.read_text()
+    assert main([*args, "--scene", "hotel"]) != 0
+    assert "--scene works with one run directory only" in capsys.readouterr().err
