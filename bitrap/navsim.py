@@ -26,6 +26,7 @@ robot must go from its last observed position to its true position 12 steps late
 from __future__ import annotations
 
 import json
+import logging
 import math
 import time
 import warnings
@@ -511,9 +512,16 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
     if compiled and _kernels(True)["exact"] is not kernel_log_sum:  # a compiler works here: the model too
         model = torch.compile(model, dynamic=True)  # same draws; bf16 roundings may differ from eager
     if len(needed):  # batch by batch into place: univ's 24k windows x 2000 samples take 4.7 GB once
-        for sl, p in iter_samples(model, windows.subset(needed), samples, seed, batch_size=16,
-                                  device=dev, precision=cfg.run.precision, progress=progress):
-            pred[needed[sl]] = p
+        # The encoder's "all histories full?" branch is a graph break; dynamo warns about it at length.
+        dynamo_log = logging.getLogger("torch._dynamo")
+        level = dynamo_log.level
+        dynamo_log.setLevel(logging.ERROR)
+        try:
+            for sl, p in iter_samples(model, windows.subset(needed), samples, seed, batch_size=16,
+                                      device=dev, precision=cfg.run.precision, progress=progress):
+                pred[needed[sl]] = p
+        finally:
+            dynamo_log.setLevel(level)
     t_pred = time.perf_counter() - t0
     t0 = time.perf_counter()
     result = simulate(windows, pred, n_paths, repeats, seed, kde, progress, control, scenes, compiled) if scenes \
