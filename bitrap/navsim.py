@@ -160,7 +160,7 @@ class Clouds:
 
     def __init__(self, samples: np.ndarray, kde: str = "per-step", compiled: bool = False):
         _check_kde(kde)
-        self.compiled, self._kernels = compiled, _kernels(compiled)
+        self._kernels = _kernels(compiled)
         s = torch.as_tensor(samples, dtype=torch.float64)
         j, k, t = s.shape[:3]
         self.kde, self.windows, self.steps = kde, j, t
@@ -276,7 +276,8 @@ class Clouds:
 
     def _log_density(self, cloud: torch.Tensor, white_at: torch.Tensor) -> torch.Tensor:
         """Log-density of the KDE of each ``cloud`` (R,) at its whitened point (R, 2) -> (R,)."""
-        chunk = 8192 if self.compiled else 256  # eager code materialises (chunk, n) arrays
+        eager = self._kernels["exact"] is kernel_log_sum  # also after a failed compilation
+        chunk = 256 if eager else 8192  # eager code materialises (chunk, n) arrays
         out = torch.empty(len(cloud), dtype=torch.float64)
         for a in range(0, len(cloud), chunk):
             out[a:a + chunk] = self._kernels["exact"](self.white_x, self.white_y, cloud[a:a + chunk],
