@@ -69,17 +69,24 @@ def train_step_ms(cfg: Config, precision: str, repeats: int) -> float:
     return _median_ms(step, repeats)
 
 
-def inference_ms(cfg: Config, agents: int, samples: int, precision: str, repeats: int) -> float:
-    """Median ms to sample ``samples`` futures for each of ``agents`` agents (encoder included)."""
+def inference_ms(cfg: Config, agents: int, samples: int, precision: str, repeats: int,
+                 compiled: bool = False) -> float:
+    """Median ms to sample ``samples`` futures for each of ``agents`` agents (encoder included).
+
+    ``compiled``: through :class:`bitrap.device.Compiled` (``Predictor(..., compile=True)``), compiled
+    before timing."""
+    from bitrap.device import Compiled
+
     torch.manual_seed(0)
     model = build_model(cfg.model).eval()
+    call = Compiled(model, dynamic=True, what="bench") if compiled else model
     batch = _random_batch(agents)
     dev = torch.device("cpu")
 
     @torch.inference_mode()  # as bitrap.evaluate.iter_samples, which every prediction goes through
     def run():
         with autocast(dev, precision):
-            model(batch.x, batch.obs_len, samples=samples)
+            call(batch.x, batch.obs_len, samples=samples)
 
     return _median_ms(run, repeats)
 
@@ -214,6 +221,7 @@ INFERENCE_MODELS = (("trap_np", "trap_np", {}), ("bitrap_np", "bitrap_np", {}), 
                     ("bitrap_np-h32", "bitrap_np", {"hidden": 32, "decoder_input": 32}),  # bitrap_np_small.yaml
                     ("bitrap_np-bwd32", "bitrap_np", BWD32), ("bitrap_np-bwd48", "bitrap_np", BWD48),
                     ("bitrap_gmm-bwd32", "bitrap_gmm", BWD32))
+DEFAULT_OUT = Path("docs/benchmarks.md")
 NOTE_START, NOTE_END = "<!-- bitrap:bench:note:{} -->", "<!-- bitrap:bench:note:end -->"
 
 
@@ -244,7 +252,7 @@ def read_notes(text: str) -> dict[str, str]:
     return notes
 
 
-def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats: int = 20,
+def run_bench(out: Path = DEFAULT_OUT, threads: int = 2, repeats: int = 20,
               sections: tuple[str, ...] = SECTIONS) -> dict:
     """Measure ``sections`` and write the benchmark tables; returns the raw figures.
 
@@ -288,6 +296,9 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
                         key = f"{label}_{agents}x{samples}_{precision}_t{n_threads}"
                         results["inference_ms"][key] = inference_ms(cfg, agents, samples, precision, reps)
                 torch.set_num_threads(threads)
+                if agents == 1 and variant != "bitrap_d":  # Predictor(..., compile=True), fp32
+                    key = f"{label}_{agents}x{samples}_fp32+compile_t{threads}"
+                    results["inference_ms"][key] = inference_ms(cfg, agents, samples, "fp32", repeats, compiled=True)
     if "online" in sections:
         results["online_ms"] = {f"{hidden}_{precision}": online_update_ms(threads, repeats, precision=precision,
                                                                           hidden=hidden, model=name)
@@ -303,7 +314,7 @@ def run_bench(out: Path = Path("docs/benchmarks.md"), threads: int = 2, repeats:
     for sec in sections:
         results["measured"][sec] = stamp
     notes = read_notes(out.read_text()) if out.exists() else {}
-    text = render(results, base, notes)
+    text = render(results, base, notes, out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     out.with_suffix(".json").write_text(json.dumps(results, indent=2))
@@ -318,7 +329,8 @@ TRAIN_SETTINGS = (("bitrap_np", "goal", "bf16", {}), ("bitrap_np", "separate", "
                   ("bitrap_gmm", "goal", "bf16", BWD32))
 
 
-def render(results: dict, base: Config, notes: dict[str, str] | None = None) -> str:
+def render(results: dict, base: Config, notes: dict[str, str] | None = None,
+           out: Path = DEFAULT_OUT) -> str:
     """docs/benchmarks.md from the figures of :func:`run_bench`, each section followed by its note (if any)."""
     notes = notes or {}
 
@@ -338,7 +350,8 @@ def render(results: dict, base: Config, notes: dict[str, str] | None = None) -> 
               ("bitrap_gmm", "goal_bwd32"): "BiTraP-GMM, backward decoder GRU 32 wide, all components"}
     when = results.get("measured", {})
     lines = ["# Benchmarks", "",
-             f"Command: `bitrap bench --threads {threads}` (sections: `--sections {','.join(SECTIONS)}`)  ",
+             f"Command: `bitrap bench --threads {threads}"
+             f"{'' if Path(out) == DEFAULT_OUT else f' --out {out}'}` (sections: `--sections {','.join(SECTIONS)}`)  ",
              f"Machine: {m['cpu']}, {threads} torch threads, torch {m['torch']}, Python {m['python']}. "
              "Medians after warm-up; this machine is noisy (±20–40 %), so compare rows of one section.", ""]
     if "train_step_ms" in results:

@@ -22,3 +22,44 @@ def autocast(device: torch.device, precision: str) -> contextlib.AbstractContext
     if precision == "bf16":
         return torch.autocast(device.type, dtype=torch.bfloat16)
     return contextlib.nullcontext()
+
+
+class Compiled(torch.nn.Module):
+    """``model`` run through ``torch.compile``, falling back to the eager model (once, with a
+    warning) where compilation fails, e.g. on a machine without a C++ compiler.
+
+    Same inputs, outputs and random draws as ``model``; matrix-product roundings may differ by
+    float round-off. The first call of each new input shape compiles (seconds to tens of seconds).
+    """
+
+    def __init__(self, model: torch.nn.Module, dynamic: bool | None = None, what: str = "model"):
+        super().__init__()
+        self.model, self.what = model, what
+        # Kept out of the module tree, so that the weights appear once in state_dict() and parameters().
+        self.__dict__["_compiled"] = torch.compile(model, dynamic=dynamic)
+        self._failed = False
+
+    def forward(self, *args, **kwargs):
+        """``model(*args, **kwargs)``, compiled."""
+        if self._failed:
+            return self.model(*args, **kwargs)
+        import logging
+        import warnings
+
+        # The encoder's "all histories full?" branch is a graph break; dynamo warns about it at length.
+        dynamo_log = logging.getLogger("torch._dynamo")
+        level = dynamo_log.level
+        dynamo_log.setLevel(logging.ERROR)
+        gen = kwargs.get("generator")
+        state = gen.get_state() if gen is not None else None
+        try:
+            return self._compiled(*args, **kwargs)
+        except Exception as e:  # noqa: BLE001 -- any backend failure: the same code, eager
+            self._failed = True
+            if state is not None:  # the eager retry makes the draws a failed attempt may have taken
+                gen.set_state(state)
+            warnings.warn(f"{self.what}: torch.compile failed ({type(e).__name__}: "
+                          f"{str(e).splitlines()[0][:200] if str(e) else ''}); running eagerly", stacklevel=2)
+            return self.model(*args, **kwargs)
+        finally:
+            dynamo_log.setLevel(level)

@@ -26,7 +26,6 @@ robot must go from its last observed position to its true position 12 steps late
 from __future__ import annotations
 
 import json
-import logging
 import math
 import time
 import warnings
@@ -493,7 +492,7 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
     with a warning, where it cannot compile)."""
     from bitrap.checkpoint import load_model
     from bitrap.data import load_split
-    from bitrap.device import resolve_device
+    from bitrap.device import Compiled, resolve_device
     from bitrap.evaluate import iter_samples
 
     t_start = time.perf_counter()
@@ -511,18 +510,11 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
     pred = np.zeros((len(windows), samples, windows.t_fut, 2), np.float32) if len(needed) else None
     model = model.to(dev)
     if compiled and _kernels(True)["exact"] is not kernel_log_sum:  # a compiler works here: the model too
-        model = torch.compile(model, dynamic=True)  # same draws; bf16 roundings may differ from eager
+        model = Compiled(model, dynamic=True, what="navsim sampling")  # same draws; bf16 roundings may differ
     if len(needed):  # batch by batch into place: univ's 24k windows x 2000 samples take 4.7 GB once
-        # The encoder's "all histories full?" branch is a graph break; dynamo warns about it at length.
-        dynamo_log = logging.getLogger("torch._dynamo")
-        level = dynamo_log.level
-        dynamo_log.setLevel(logging.ERROR)
-        try:
-            for sl, p in iter_samples(model, windows.subset(needed), samples, seed, batch_size=16,
-                                      device=dev, precision=cfg.run.precision, progress=progress):
-                pred[needed[sl]] = p
-        finally:
-            dynamo_log.setLevel(level)
+        for sl, p in iter_samples(model, windows.subset(needed), samples, seed, batch_size=16,
+                                  device=dev, precision=cfg.run.precision, progress=progress):
+            pred[needed[sl]] = p
     t_pred = time.perf_counter() - t0
     t0 = time.perf_counter()
     result = simulate(windows, pred, n_paths, repeats, seed, kde, progress, control, scenes, compiled) if scenes \

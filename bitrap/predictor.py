@@ -24,7 +24,7 @@ from bitrap.checkpoint import load_model
 from bitrap.config import Config
 from bitrap.data.batch import TrajWindows
 from bitrap.data.features import backward_derivatives
-from bitrap.device import resolve_device
+from bitrap.device import Compiled, resolve_device
 from bitrap.evaluate import sample_futures
 from bitrap.models import BiTraPGMM
 
@@ -48,10 +48,15 @@ class PredictionResult:
 class Predictor:
     """A trained model with its protocol, ready to predict from observed tracks."""
 
-    def __init__(self, model, cfg: Config, dt: float, device: str = "cpu", precision: str | None = None):
+    def __init__(self, model, cfg: Config, dt: float, device: str = "cpu", precision: str | None = None,
+                 compile: bool = False):
         self.model, self.cfg, self.dt = model, cfg, dt
         self.device = resolve_device(device)
         self.model.to(self.device).eval()
+        # torch.compile fuses each GRU step's gate arithmetic, which dominates many-sample calls of
+        # the narrow-decoder models on CPU (docs/benchmarks-amd-epyc.md). The first call compiles
+        # (tens of seconds); the graph is dynamic, so other agent and sample counts reuse it.
+        self.sampler = Compiled(self.model, dynamic=True, what="Predictor") if compile else self.model
         if precision is not None:
             if precision not in ("fp32", "bf16"):
                 raise ValueError(f"precision={precision!r}: expected fp32 or bf16")
@@ -59,18 +64,19 @@ class Predictor:
 
     @classmethod
     def load(cls, source: str | os.PathLike, device: str = "cpu", checkpoint: str = "best",
-             precision: str | None = None) -> Predictor:
+             precision: str | None = None, compile: bool = False) -> Predictor:
         """From a shipped model's name (``eth-ucy-np``, ``eth-ucy-gmm``, ``eth-ucy-np-small``), a run
         directory or a ``.safetensors`` checkpoint (with its ``.json`` sidecar). ``precision`` (fp32 | bf16)
         overrides the run's for sampling; bf16 is ~2x faster for large batches (1 x 2000 samples,
         50-agent updates) on CPUs with bf16 matrix units, and no faster for single small calls
-        (docs/benchmarks.md)."""
+        (docs/benchmarks.md). ``compile=True`` samples through ``torch.compile`` (same draws; falls
+        back to eager code, with a warning, where no compiler works)."""
         model, cfg, meta = load_model(source, checkpoint)
         if cfg.data.protocol != "honest":
             log.warning("%s was trained with data.protocol=%r, whose inputs read future positions; its "
                         "predictions from observed tracks alone are not what it was trained for",
                         source, cfg.data.protocol)
-        return cls(model, cfg, float(meta.get("dt", 0.4)), device, precision)
+        return cls(model, cfg, float(meta.get("dt", 0.4)), device, precision, compile)
 
     @property
     def t_obs(self) -> int:
@@ -105,7 +111,7 @@ class Predictor:
                                     skipped)
         windows = windows_from_histories(hist, self.dt, self.t_obs, self.cfg.data.t_fut)
         seed = int(np.random.default_rng().integers(2**31)) if seed is None else seed
-        fut = sample_futures(self.model, windows, samples, seed, device=self.device,
+        fut = sample_futures(self.sampler, windows, samples, seed, device=self.device,
                              precision=self.cfg.run.precision)
         mixture = None
         if isinstance(self.model, BiTraPGMM):

@@ -23,7 +23,15 @@ from torch import Tensor, nn
 from bitrap.config import ModelConfig, OptimConfig
 from bitrap.data.batch import TrajBatch
 from bitrap.data.features import POSITION_SCALE
-from bitrap.models.parts import BidirectionalDecoder, Encoder, FutureEncoder, GaussianLatent, mlp, mlp_shared_input
+from bitrap.models.parts import (
+    BidirectionalDecoder,
+    Encoder,
+    FutureEncoder,
+    GaussianLatent,
+    mlp,
+    mlp_shared_input,
+    normal_noise,
+)
 
 
 @dataclass
@@ -71,7 +79,7 @@ class BiTraP(nn.Module):
         z = None
         if self.stochastic:
             if noise is None:
-                noise = torch.randn(x.shape[0], samples, self.cfg.latent, generator=generator)
+                noise = normal_noise(x.shape[0], samples, self.cfg.latent, generator=generator)
             noise = noise.to(device=h.device, dtype=h.dtype)
             mu, logvar = self.latent.prior_params(h)
             z = self.latent.sample(mu, logvar, noise)

@@ -32,7 +32,7 @@ from bitrap.data.batch import TrajBatch
 from bitrap.data.features import POSITION_SCALE
 from bitrap.models import gaussian as G
 from bitrap.models.bitrap import Prediction, kl_weight
-from bitrap.models.parts import BidirectionalDecoder, Encoder, FutureEncoder, mlp
+from bitrap.models.parts import BidirectionalDecoder, Encoder, FutureEncoder, mlp, normal_noise, uniform_noise
 
 
 @dataclass
@@ -155,8 +155,8 @@ class BiTraPGMM(nn.Module):
         b, dev = h.shape[0], h.device
         if noise is None:
             k = samples
-            noise = (torch.rand(b, k, generator=generator), torch.randn(b, k, self.d, generator=generator),
-                     torch.randn(b, k, self.horizon, self.d, generator=generator))
+            noise = (uniform_noise(b, k, generator=generator), normal_noise(b, k, self.d, generator=generator),
+                     normal_noise(b, k, self.horizon, self.d, generator=generator))
         u, eps_goal, eps_vel = (n.to(dev) for n in noise)
         k = u.shape[1]
         log_pi = self._log_pi(self.prior(h), zclip(None, self.optim_defaults))  # (B, C)

@@ -34,6 +34,20 @@ def mlp_shared_input(net: nn.Sequential, shared: Tensor, per_sample: Tensor) -> 
     return net[1:](F.linear(shared, w_shared, first.bias)[:, None] + F.linear(per_sample, w_sample))
 
 
+# Sampling noise is drawn eagerly even inside torch.compile'd callers (bitrap.device.Compiled): the
+# compiled draw would come from another generator (different samples) and cannot take a symbolic K.
+@torch.compiler.disable
+def normal_noise(*size: int, generator: torch.Generator | None = None) -> Tensor:
+    """Standard normal draws of ``size`` on the CPU from ``generator``."""
+    return torch.randn(*size, generator=generator)
+
+
+@torch.compiler.disable
+def uniform_noise(*size: int, generator: torch.Generator | None = None) -> Tensor:
+    """Uniform [0, 1) draws of ``size`` on the CPU from ``generator``."""
+    return torch.rand(*size, generator=generator)
+
+
 class Encoder(nn.Module):
     """Observed features -> agent state: Linear + ReLU, then a GRU over the valid steps.
 
