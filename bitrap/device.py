@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import logging
+import warnings
 
 import torch
 
@@ -29,7 +31,8 @@ class Compiled(torch.nn.Module):
     warning) where compilation fails, e.g. on a machine without a C++ compiler.
 
     Same inputs, outputs and random draws as ``model``; matrix-product roundings may differ by
-    float round-off. The first call of each new input shape compiles (seconds to tens of seconds).
+    float round-off. The first call compiles (seconds to tens of seconds); with ``dynamic=True``
+    later input sizes reuse that graph.
     """
 
     def __init__(self, model: torch.nn.Module, dynamic: bool | None = None, what: str = "model"):
@@ -43,9 +46,6 @@ class Compiled(torch.nn.Module):
         """``model(*args, **kwargs)``, compiled."""
         if self._failed:
             return self.model(*args, **kwargs)
-        import logging
-        import warnings
-
         # The encoder's "all histories full?" branch is a graph break; dynamo warns about it at length.
         dynamo_log = logging.getLogger("torch._dynamo")
         level = dynamo_log.level
