@@ -53,9 +53,9 @@ class Predictor:
         self.model, self.cfg, self.dt = model, cfg, dt
         self.device = resolve_device(device)
         self.model.to(self.device).eval()
-        # torch.compile fuses each GRU step's gate arithmetic, which dominates many-sample calls of
-        # the narrow-decoder models on CPU (docs/benchmarks-amd-epyc.md). The first call compiles
-        # (tens of seconds); the graph is dynamic, so other agent and sample counts reuse it.
+        # torch.compile fuses each GRU step's gate arithmetic: it helps the narrow-decoder models
+        # most, and hardly the paper-width ones (docs/benchmarks-amd-epyc.md). The first call
+        # compiles (tens of seconds); the graph is dynamic, so other agent and sample counts reuse it.
         self.sampler = Compiled(self.model, dynamic=True, what="Predictor") if compile else self.model
         if precision is not None:
             if precision not in ("fp32", "bf16"):
