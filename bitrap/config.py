@@ -55,6 +55,8 @@ class ModelConfig:
     backward_hidden: int = 0  # width of the backward decoder GRU, the part that runs once per sample
     # (0 = hidden); a narrow one makes many-sample prediction cheap (configs/eth_ucy/bitrap_np_bwd32.yaml)
     backward_input: int = 0  # width of the backward GRU's input (0 = decoder_input)
+    goal_skip: bool = False  # NP only: add a learned per-step multiple of the goal to each way-point
+    # (starting as the straight line to it), for narrow backward decoders; not in the paper
     dropout: float = 0.25
     k_train: int = 20  # latent samples per agent in the best-of-many training loss
     best_of_many: str = "goal"  # goal: the sample nearest the true goal scores goal and path (official);

@@ -145,11 +145,14 @@ class BidirectionalDecoder(nn.Module):
     ``backward_hidden`` (default H) is the backward GRU's width: it runs once per sample, so it
     sets the cost of many-sample prediction. ``backward_input`` (default ``input_size``) is the
     width of its input, the embedding of the 2-d value fed back at each step.
+    ``goal_skip`` adds a learned per-step multiple of the goal to each way-point (initially the
+    straight line to it, ``(t + 1) / T``), so that a narrow backward GRU only has to learn the
+    deviation from that line; off in the paper's model.
     """
 
     def __init__(self, hidden: int, input_size: int, output_dim: int, horizon: int, backward: bool = True,
                  cond_dim: int | None = None, out_params: int | None = None, backward_hidden: int | None = None,
-                 backward_input: int | None = None):
+                 backward_input: int | None = None, goal_skip: bool = False):
         super().__init__()
         self.horizon, self.backward = horizon, backward
         cond_dim = cond_dim or hidden
@@ -165,6 +168,8 @@ class BidirectionalDecoder(nn.Module):
             self.bwd_cell = nn.GRUCell(bwd_input, bwd_hidden)
             self.out_bwd = nn.Linear(bwd_hidden, out_params)
             self.out_fwd = nn.Linear(hidden, out_params, bias=False)
+            line = torch.arange(1, horizon + 1, dtype=torch.float32)[:, None].repeat(1, output_dim) / horizon
+            self.goal_skip = nn.Parameter(line) if goal_skip else None  # (T, D): way-point t gets skip[t] * goal
         else:
             self.goal_input = nn.Linear(output_dim, input_size)
             self.out_fwd = nn.Linear(hidden, out_params)
@@ -208,12 +213,16 @@ class BidirectionalDecoder(nn.Module):
         b, k, d = goal.shape
         if not self.backward:
             return self._forward_only(h, goal)
-        # Way-point = W_b [backward h] + W_f [forward h]; the forward part is per agent: (B, T, 2).
+        # Way-point = W_b [backward h] + W_f [forward h] (+ skip * goal); W_f [forward h] is per agent.
         fwd_out = self.out_fwd(self.roll_forward(h))
+        if self.goal_skip is not None:
+            fwd_out = fwd_out[:, None] + self.goal_skip.to(goal.dtype) * goal[:, :, None]  # (B, K, T, 2)
+        else:
+            fwd_out = fwd_out[:, None].expand(b, k, -1, -1)
         init = self.backward_init(h)[:, None].expand(b, k, -1).reshape(b * k, -1)
 
         def emit(t: int, bh: Tensor) -> tuple[Tensor, Tensor]:
-            out = self.out_bwd(bh).view(b, k, d) + fwd_out[:, None, t]
+            out = self.out_bwd(bh).view(b, k, d) + fwd_out[:, :, t]
             return out, out.reshape(b * k, d)
 
         return torch.stack(self.roll_backward(init, goal.reshape(b * k, d), emit), dim=2)  # (B, K, T, 2)

@@ -221,3 +221,24 @@ def test_decoder_matches_a_per_sample_rollout():
                 return out, out
             rows.append(torch.stack(dec.roll_backward(dec.backward_init(h[a:a + 1]), goal[a, k:k + 1], emit), 1))
     torch.testing.assert_close(dec(h, goal), torch.cat(rows).view(3, 5, 12, 2))
+
+
+def test_goal_skip_starts_as_the_straight_line_and_learns():
+    """With the GRUs' outputs zeroed, a goal-skip decoder draws the straight line to each goal."""
+    torch.manual_seed(0)
+    cfg = small_cfg("bitrap_np")
+    cfg.model.backward_hidden = cfg.model.backward_input = 8
+    cfg.model.goal_skip = True
+    model = build_model(cfg.model)
+    dec = model.decoder
+    with torch.no_grad():
+        for lin in (dec.out_fwd, dec.out_bwd):
+            lin.weight.zero_()
+            if lin.bias is not None:
+                lin.bias.zero_()
+    h, goal = torch.randn(3, 32), torch.randn(3, 5, 2)
+    line = torch.arange(1, 13, dtype=torch.float32)[:, None] / 12 * goal[:, :, None]  # (3, 5, 12, 2)
+    torch.testing.assert_close(dec(h, goal), line)
+    model.loss(random_batch(16), step=1000, optim=cfg.optim)["loss"].backward()
+    assert dec.goal_skip.grad is not None and torch.any(dec.goal_skip.grad != 0)
+    assert build_model(small_cfg("bitrap_np").model).decoder.goal_skip is None  # off by default
