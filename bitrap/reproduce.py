@@ -237,7 +237,7 @@ PAPER_JAAD = {"bitrap_np": (38, 94, 222, 177, 565, 18.9), "bitrap_gmm": (153, 25
               "bitrap_d": (93, 378, 1206, 1105, 4565, None), "lstm": (289, 569, 1558, None, None, None),
               "linear": (233, 857, 2303, None, None, None)}
 BOX_KEYS = ("mse_15", "mse_30", "mse_45", "cmse", "cfmse")
-BOX_MODELS = ("bitrap_np", "bitrap_np_velocity", "bitrap_gmm", "bitrap_d", "lstm")
+BOX_MODELS = ("bitrap_np", "bitrap_np_velocity", "bitrap_gmm", "bitrap_d", "bitrap_d_velocity", "lstm")
 
 
 def reproduce_boxes(benchmark: str = "jaad", model: str = "bitrap_np", seeds: tuple[int, ...] = (0,),

@@ -1,0 +1,31 @@
+# BiTraP-D (deterministic) on JAAD with box velocities as extra inputs (8-d: box + backward
+# difference over observed frames only, as configs/jaad/bitrap_np_velocity.yaml); everything else
+# as configs/jaad/bitrap_d.yaml.
+#   bitrap reproduce jaad --model bitrap_d_velocity
+# 15 observed + 45 predicted frames at 30 Hz; boxes as centre/size / image size; no rotation.
+data:
+  source: jaad
+  t_obs: 15
+  t_fut: 45
+  min_history: 15
+  rotate: false
+  box_features: box_velocity   # observed boxes plus their backward differences (observed only)
+model:
+  variant: bitrap_d
+  input_dim: 8
+  output_dim: 4
+  hidden: 256
+  mlp: [128, 64]
+  decoder_input: 256
+  dropout: 0.25
+optim:
+  lr: 1.0e-3
+  lr_decay: 0.999
+  batch_size: 128
+  epochs: 12
+  grad_clip: 1.0
+run:
+  seed: 0
+  precision: fp32
+  eval_samples: 20
+  select_metric: ade       # best-of-20 mean L2 over the 4 box coordinates (pixels), on validation
