@@ -168,8 +168,10 @@ class BidirectionalDecoder(nn.Module):
             self.bwd_cell = nn.GRUCell(bwd_input, bwd_hidden)
             self.out_bwd = nn.Linear(bwd_hidden, out_params)
             self.out_fwd = nn.Linear(hidden, out_params, bias=False)
-            line = torch.arange(1, horizon + 1, dtype=torch.float32)[:, None].repeat(1, output_dim) / horizon
-            self.goal_skip = nn.Parameter(line) if goal_skip else None  # (T, D): way-point t gets skip[t] * goal
+            self.goal_skip = None  # (T, D) when on: way-point t gets goal_skip[t] * goal
+            if goal_skip:
+                line = torch.arange(1, horizon + 1, dtype=torch.float32) / horizon
+                self.goal_skip = nn.Parameter(line[:, None].repeat(1, output_dim))
         else:
             self.goal_input = nn.Linear(output_dim, input_size)
             self.out_fwd = nn.Linear(hidden, out_params)
@@ -214,11 +216,9 @@ class BidirectionalDecoder(nn.Module):
         if not self.backward:
             return self._forward_only(h, goal)
         # Way-point = W_b [backward h] + W_f [forward h] (+ skip * goal); W_f [forward h] is per agent.
-        fwd_out = self.out_fwd(self.roll_forward(h))
+        fwd_out = self.out_fwd(self.roll_forward(h))[:, None]  # (B, 1, T, 2)
         if self.goal_skip is not None:
-            fwd_out = fwd_out[:, None] + self.goal_skip.to(goal.dtype) * goal[:, :, None]  # (B, K, T, 2)
-        else:
-            fwd_out = fwd_out[:, None].expand(b, k, -1, -1)
+            fwd_out = fwd_out + self.goal_skip.to(goal.dtype) * goal[:, :, None]  # (B, K, T, 2)
         init = self.backward_init(h)[:, None].expand(b, k, -1).reshape(b * k, -1)
 
         def emit(t: int, bh: Tensor) -> tuple[Tensor, Tensor]:
