@@ -23,10 +23,15 @@ BUDGET_S = 15 * 60  # the issue's target for all five scenes, one model
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 ROWS = {"bitrap_np": ["np_honest_eth_box", "np_honest_hotel", "np_honest_univ", "np_honest_zara1", "np_honest_zara2"],
         "bitrap_gmm": [f"gmm_honest_{s}" for s in SCENES],
-        "bitrap_np_bwd32, one command per scene": [f"np_bwd32_honest_{s}" for s in SCENES],
-        "bitrap_np_bwd32, one command for all five": [f"np_bwd32_honest/{s}" for s in SCENES],
-        "bitrap_np_bwd32, the same command again": [f"np_bwd32_honest_run2/{s}" for s in SCENES],
-        "bitrap_gmm_bwd32, one command for all five": [f"gmm_bwd32_honest/{s}" for s in SCENES]}
+        "bitrap_np_bwd32, one command per scene (previous scorer, sampling eager)":
+            [f"np_bwd32_honest_{s}" for s in SCENES],
+        "bitrap_np_bwd32, one command for all five (previous scorer)": [f"np_bwd32_honest_6ed00fb/{s}" for s in SCENES],
+        "bitrap_np_bwd32, the same command again (previous scorer)": [f"np_bwd32_honest_run2/{s}" for s in SCENES],
+        "bitrap_gmm_bwd32, one command for all five (previous scorer)":
+            [f"gmm_bwd32_honest_6ed00fb/{s}" for s in SCENES],
+        "bitrap_np_bwd32, one command for all five (this scorer)": [f"np_bwd32_honest/{s}" for s in SCENES],
+        "bitrap_gmm_bwd32, one command for all five (this scorer)": [f"gmm_bwd32_honest/{s}" for s in SCENES],
+        "bitrap_gmm_bwd32, the same command again (this scorer)": [f"gmm_bwd32_honest_run2/{s}" for s in SCENES]}
 
 root = Path(sys.argv[1] if len(sys.argv) > 1 else "runs/navsim")
 print("model | scene | scenes run | all scenes | windows predicted | test windows | predict s | simulate s "

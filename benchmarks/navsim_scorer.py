@@ -4,11 +4,16 @@ Draws 2000 futures for the windows of the univ test frames kept by ``--max-scene
 shipped models (``eth-ucy-np``, ``eth-ucy-gmm``: trained on every scene's train part, so the
 numbers are timings, not results), then runs :func:`bitrap.navsim.simulate` (100 paths x 5
 repeats per scene, per-step KDE) with eager and with compiled kernels, and optionally with an
-older copy of the module (``--reference``) to compare against. Each variant must give the same
-SPCR, AUC and AP on every repeat as the first one run.
+older copy of the module (``--reference``) to compare against. The last column is the largest
+difference in AUC or AP-40 (fractions), over the repeats, between this module's compiled and eager
+kernels: their scores agree to ~1e-15, so only paths whose scores tie to rounding can rank
+differently (SPCR can move where the lowest scores tie). An older module that drew its tie-breaks from the paths'
+generators draws other paths after the first tie, so its metrics are another realisation; its
+exactness is checked instead on the same paths: the largest score difference over the first 30
+scenes' 500 paths each.
 
-    git show c1a9a88:bitrap/navsim.py > /tmp/navsim_c1a9a88.py
-    BITRAP_DATA=../shared/data python benchmarks/navsim_scorer.py --reference /tmp/navsim_c1a9a88.py \
+    git show 6ed00fb:bitrap/navsim.py > /tmp/navsim_6ed00fb.py
+    BITRAP_DATA=../shared/data python benchmarks/navsim_scorer.py --reference /tmp/navsim_6ed00fb.py \
         > benchmarks/navsim_scorer.txt
 """
 
@@ -47,7 +52,7 @@ cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.st
            platform.machine()) if Path("/proc/cpuinfo").exists() else platform.machine()
 print(f"# navsim scorer, {args.scene}, {cpu}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
 print("model | scorer | scenes | neighbours per scene | ms per scene | SPCR % | AUC | AP-40 "
-      "| same metrics, every repeat, as the first")
+      "| largest AUC / AP-40 difference from eager")
 for name in args.models.split(","):
     model, cfg, _ = load_model(name)
     cfg.data.scene = args.scene
@@ -66,8 +71,20 @@ for name in args.models.split(","):
         t0 = time.perf_counter()
         r = module.simulate(windows, pred, progress=False, scenes=scenes, **kw)
         ms = 1000 * (time.perf_counter() - t0) / len(scenes)
-        metrics = [rep[k] for rep in r["per_repeat"] for k in ("spcr", "spcr_random", "auc", "ap40")]
-        first = first or metrics
+        metrics = np.array([[rep[k] for k in ("auc", "ap40")] for rep in r["per_repeat"]])
+        same = "–"
+        if module is navsim:
+            first = metrics if first is None else first
+            same = f"{np.abs(metrics - first).max():.1e}"
         neighbours = np.mean([len(s.neighbours) for s in scenes])
         means = " | ".join(f"{100 * r[k]['mean']:.2f}" for k in ("spcr", "auc", "ap40"))
-        print(f"{name} | {label} | {len(scenes)} | {neighbours:.1f} | {ms:.1f} | {means} | {metrics == first}")
+        print(f"{name} | {label} | {len(scenes)} | {neighbours:.1f} | {ms:.1f} | {means} | {same}")
+    if args.reference:  # the same paths through both scorers
+        worst = 0.0
+        for sc in scenes[:30]:
+            start, goal = windows.obs[sc.robot, -1].astype(float), windows.fut[sc.robot, -1].astype(float)
+            paths = navsim.bezier_paths(start, goal, 500, np.random.default_rng(sc.robot), windows.t_fut)
+            new, old = (m.Clouds(pred[sc.neighbours]).scores(paths) for m in (navsim, reference))
+            worst = max(worst, float(np.abs(new - old).max()))
+        print(f"# {name}: largest |score difference| between this scorer and the reference, same paths "
+              f"(30 scenes x 500 paths): {worst:.1e}")

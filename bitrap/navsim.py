@@ -14,11 +14,12 @@ robot must go from its last observed position to its true position 12 steps late
   KDE over all steps pooled (``kde="pooled"``, 2000 of the pooled samples). Log-densities are
   clipped below at ``SCORE_FLOOR`` (= -20, as the KDE-NLL metric). Computed exactly but lazily: a
   KDE is evaluated at a way-point only where an upper bound says it could raise the path's maximum
-  (see :meth:`Clouds.scores`).
+  (see :meth:`Clouds._scores`).
 * Ground-truth label: collided if the path comes within ``COLLISION_RADIUS`` (0.2 m) of any
   neighbour's true position at the same step.
 * Task 1: safest-path collision rate (SPCR) -- the lowest-score path of each scene (ties broken at
-  random) collides in what share of scenes; also for a uniformly random path.
+  random) collides in what share of scenes; also for a uniformly random path. The picks draw from
+  generators of their own, not the paths' generators, so a score cannot change later paths.
 * Task 2: every path is a detection with its score; ROC AUC (exact, rank based) and AP over the
   40 recall levels 1/40 .. 1 (interpolated precision), and the curves for thresholds 6 .. -10.
 """
@@ -42,10 +43,13 @@ from bitrap.kde import kernel_covariance
 SCORE_FLOOR = -20.0
 COLLISION_RADIUS = 0.2  # metres
 THRESHOLDS = np.linspace(6.0, -10.0, 161)  # gamma sweep for the drawn curves
-GRID_CELLS = (8, 32)  # cells per axis of the coarse-to-fine grids whose bounds decide which KDEs to evaluate
-# The grid bounds are summed in float32 (half the memory traffic); their relative rounding error is
-# ~1e-6, far below this slack added to every bound, so a bound never falls below the exact value.
+MAP_CELLS = 64  # sample cells per axis of each cloud's bound map (which reaches half a box past each side)
+# The bound maps are computed and stored in float32; their relative rounding error (~1e-6) is far
+# below this slack added to every bound, so a bound never falls below the exact value.
 BOUND_SLACK = 1e-4
+PATHS_PER_CHUNK = 500  # Bezier curves evaluated densely at a time
+ROBOTS_PER_CALL = 16  # robots of one frame whose paths are scored in one batch (memory ~ 16 x 500 x pairs)
+TOP_PER_ROUND = 4  # candidates per path evaluated per round of the final best-first search
 
 
 # -- candidate paths ------------------------------------------------------------------------------
@@ -66,55 +70,74 @@ def bezier_paths(start: np.ndarray, goal: np.ndarray, n_paths: int,
     step length in each coordinate.
 
     With a sequence of R generators, each draws its own ``n_paths`` paths exactly as a call with it
-    alone would, and the result is their concatenation: (R * n_paths, steps, 2).
+    alone would, and the result is their concatenation: (R * n_paths, steps, 2). With B robots,
+    start and goal (B, 2), the result is (B, R * n_paths, steps, 2), what B calls robot after robot
+    with the same generators give.
     """
     if control not in CONTROL_READINGS:
         raise ValueError(f"control={control!r}: expected one of {CONTROL_READINGS}")
     rngs = [rng] if isinstance(rng, np.random.Generator) else list(rng)
-    d = goal - start
-    length = max(float(np.linalg.norm(d)), 1e-6)
-    along = d / length
-    across = np.array([-along[1], along[0]])
+    one = np.ndim(start) == 1
+    start, goal = np.atleast_2d(np.asarray(start, float)), np.atleast_2d(np.asarray(goal, float))
+    robots, per_robot = len(start), len(rngs) * n_paths
     # The draws, in the order of a path-by-path loop: path i takes 2 numbers per control point
     # (1 control point for even i, 2 for odd i), then 2 x (steps - 1) jitters. One call per
-    # generator draws them all, so the paths are the same as drawing path by path.
-    n_ctrl = np.tile(np.where(np.arange(n_paths) % 2 == 0, 1, 2), len(rngs))
+    # generator draws them all (robot after robot), so the paths are those of drawing path by path.
+    n_ctrl_one = np.where(np.arange(n_paths) % 2 == 0, 1, 2)
+    per_path_one = 2 * n_ctrl_one + 2 * (steps - 1)
+    draws = np.stack([g.random(robots * int(per_path_one.sum())).reshape(robots, -1) for g in rngs], 1)
+    u = draws.reshape(-1)  # robot-major, then generator, then path
+    n_ctrl = np.tile(n_ctrl_one, robots * len(rngs))
     per_path = 2 * n_ctrl + 2 * (steps - 1)
-    u = np.concatenate([g.random(int(per_path[:n_paths].sum())) for g in rngs])
+    n = len(n_ctrl)
     offset = np.concatenate([[0], np.cumsum(per_path)[:-1]])
     c1, c2 = u[offset[:, None] + [0, 1]], u[offset[:, None] + np.minimum([2, 3], per_path[:, None] - 1)]
+    s0, g0 = np.repeat(start, per_robot, 0), np.repeat(goal, per_robot, 0)  # (n, 2) each path's ends
+    d = g0 - s0
+    length = np.maximum(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]), 1e-6)[:, None]
+    along = d / length
     if control == "box":
-        lo, hi = np.minimum(start, goal), np.maximum(start, goal)
+        lo, hi = np.minimum(s0, g0), np.maximum(s0, g0)
         c1, c2 = lo + (hi - lo) * c1, lo + (hi - lo) * c2
     else:
-        spread = max(0.6 * length, 0.5)
-        c1 = start + c1[:, :1] * d + (-spread + 2 * spread * c1[:, 1:]) * across
-        c2 = start + c2[:, :1] * d + (-spread + 2 * spread * c2[:, 1:]) * across
-    n = len(n_ctrl)
+        across = np.stack([-along[:, 1], along[:, 0]], 1)
+        spread = np.maximum(0.6 * length, 0.5)
+        c1 = s0 + c1[:, :1] * d + (-spread + 2 * spread * c1[:, 1:]) * across
+        c2 = s0 + c2[:, :1] * d + (-spread + 2 * spread * c2[:, 1:]) * across
     jitter_u = u[(offset + 2 * n_ctrl)[:, None] + np.arange(2 * (steps - 1))].reshape(n, steps - 1, 2)
     # Cubic curves take their two control points in order along the start-goal line (stable).
-    swap = (n_ctrl == 2) & ((c2 - start) @ along < (c1 - start) @ along)
+    swap = (n_ctrl == 2) & (((c2 - s0) * along).sum(1) < ((c1 - s0) * along).sum(1))
     c1, c2 = np.where(swap[:, None], c2, c1), np.where(swap[:, None], c1, c2)
-    # Each kind of curve from its own Bernstein polynomials (the same arithmetic, operation for
-    # operation, as evaluating both kinds for every path and keeping one).
-    quad = n_ctrl == 1
-    curve = np.empty((n, 2, _T.size))  # (P, 2, 200): x and y rows, contiguous along the curve
-    q1, c1c, c2c = c1[quad][..., None], c1[~quad][..., None], c2[~quad][..., None]
-    curve[quad] = _Q[0] * start[:, None] + _Q[1] * q1 + _Q[2] * goal[:, None]
-    curve[~quad] = _C[0] * start[:, None] + _C[1] * c1c + _C[2] * c2c + _C[3] * goal[:, None]
-    seg = np.diff(curve, axis=2)
-    arc = np.zeros((n, _T.size))
-    np.cumsum(np.sqrt(seg[:, 0] * seg[:, 0] + seg[:, 1] * seg[:, 1]), axis=1, out=arc[:, 1:])
-    targets = arc[:, -1:] * np.arange(1, steps + 1) / steps  # (P, steps)
-    wp = _interp_rows(targets, arc, curve)
-    step_len = arc[:, -1] / steps
-    wp[:, :-1] += (-jitter + 2 * jitter * jitter_u) * step_len[:, None, None]
-    return wp
+    wp, arc_len = np.empty((n, steps, 2)), np.empty(n)
+    for a in range(0, n, PATHS_PER_CHUNK):  # the dense curves chunk by chunk, so that they stay in cache
+        sl = slice(a, a + PATHS_PER_CHUNK)
+        wp[sl], arc_len[sl] = _equal_arc_points(s0[sl], c1[sl], c2[sl], g0[sl], n_ctrl[sl] == 1, steps)
+    wp[:, :-1] += (-jitter + 2 * jitter * jitter_u) * (arc_len / steps)[:, None, None]
+    wp = wp.reshape(robots, per_robot, steps, 2)
+    return wp[0] if one else wp
 
 
 _T = np.linspace(0.0, 1.0, 200)  # curve parameters at which arc length is measured
 _Q = ((1 - _T) ** 2, 2 * _T * (1 - _T), _T**2)  # quadratic Bernstein polynomials
 _C = ((1 - _T) ** 3, 3 * _T * (1 - _T) ** 2, 3 * _T**2 * (1 - _T), _T**3)  # cubic
+
+
+def _equal_arc_points(start: np.ndarray, c1: np.ndarray, c2: np.ndarray, goal: np.ndarray, quad: np.ndarray,
+                      steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points at arc length 1/steps .. 1 of quadratic (start, c1, goal; where ``quad``) or cubic
+    (start, c1, c2, goal) Bezier curves, all (m, 2): (m, steps, 2), and the curves' lengths (m,).
+    Arc length is measured along 200 points per curve; each kind from its own Bernstein polynomials."""
+    m = len(start)
+    curve = np.empty((m, 2, _T.size))  # x and y rows, contiguous along the curve
+    curve[quad] = _Q[0] * start[quad][..., None] + _Q[1] * c1[quad][..., None] + _Q[2] * goal[quad][..., None]
+    cub = ~quad
+    curve[cub] = (_C[0] * start[cub][..., None] + _C[1] * c1[cub][..., None] + _C[2] * c2[cub][..., None]
+                  + _C[3] * goal[cub][..., None])
+    seg = np.diff(curve, axis=2)
+    arc = np.zeros((m, _T.size))
+    np.cumsum(np.sqrt(seg[:, 0] * seg[:, 0] + seg[:, 1] * seg[:, 1]), axis=1, out=arc[:, 1:])
+    targets = arc[:, -1:] * np.arange(1, steps + 1) / steps  # (m, steps)
+    return _interp_rows(targets, arc, curve), arc[:, -1]
 
 
 def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
@@ -142,9 +165,18 @@ def collision_labels(paths: np.ndarray, neighbour_gt: np.ndarray, radius: float 
     """paths (P, T, 2), neighbour_gt (J, T, 2) -> (P,) bool: within ``radius`` at the same step."""
     if len(neighbour_gt) == 0:
         return np.zeros(len(paths), bool)
-    dx = paths[:, None, :, 0] - neighbour_gt[None, :, :, 0]  # (P, J, T)
-    dy = paths[:, None, :, 1] - neighbour_gt[None, :, :, 1]
-    return np.sqrt((dx * dx + dy * dy).min(axis=(1, 2))) < radius
+    return np.sqrt(closest_approach(paths, neighbour_gt).min(1)) < radius
+
+
+def closest_approach(paths: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """Squared distance of each path to each track at its closest time-aligned step:
+    paths (P, T, 2), gt (J, T, 2) -> (P, J)."""
+    out = np.full((len(paths), len(gt)), np.inf)
+    for t in range(paths.shape[1]):  # step by step: (P, J) temporaries stay in cache
+        dx = paths[:, t, 0, None] - gt[None, :, t, 0]
+        dy = paths[:, t, 1, None] - gt[None, :, t, 1]
+        np.minimum(out, dx * dx + dy * dy, out=out)
+    return out
 
 
 class Clouds:
@@ -153,8 +185,8 @@ class Clouds:
     samples (J, K, T, 2) of J windows. ``per-step``: one KDE per (window, step), scored at the
     time-aligned way-points; ``pooled``: one KDE per window over 2000 of its K x T samples,
     scored at every way-point. The kernels (Scott bandwidth, full covariance), their Cholesky
-    factors, whitened samples and whitened bounding boxes are computed here, so a window shared by
-    many scenes (every robot of a frame is its neighbours' neighbour) is prepared once.
+    factors, whitened samples, bounding boxes and bound maps are computed here, so a window shared
+    by many scenes (every robot of a frame is its neighbours' neighbour) is prepared once.
     """
 
     def __init__(self, samples: np.ndarray, kde: str = "per-step", compiled: bool = False):
@@ -178,7 +210,8 @@ class Clouds:
         a, b, c = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
         self.var_max = (a + c) / 2 + torch.sqrt(((a - c) / 2) ** 2 + b**2)  # (G,) kernel's largest eigenvalue
         self.white_x, self.white_y = self.white[..., 0].contiguous(), self.white[..., 1].contiguous()
-        self.grids = [self._grid(cells) for cells in GRID_CELLS]
+        self.map_count, self.map_size = self._grid(MAP_CELLS)
+        self.bound_map = self._bound_map()
 
     def _grid(self, cells: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Sample counts on a cells x cells grid over each whitened box: (G, cells, cells), and the
@@ -190,82 +223,130 @@ class Clouds:
         count = torch.bincount(flat.reshape(-1), minlength=g * cells * cells).view(g, cells, cells).float()
         return count, size
 
+    def _bound_map(self) -> torch.Tensor:
+        """Upper bounds on each cloud's KDE density over the cells of a lattice around it: (G, 2c, 2c),
+        float32, as density times exp(BOUND_SLACK) (logs are taken of the few looked up).
+
+        The lattice has the sample grid's cells (c = MAP_CELLS per axis over the whitened box) and
+        reaches c / 2 cells past each side. A query cell's bound counts every sample of a grid cell
+        as if it sat at the cell's nearest point to the query cell; the gap splits into an x and a
+        y part, so the map is a product of three matrices per cloud. Terms that underflow float32
+        are below exp(-87), so a bound they could change is below SCORE_FLOOR anyway.
+        """
+        cells, count, size = MAP_CELLS, self.map_count, self.map_size
+        offset = torch.arange(2 * cells) - cells // 2  # query cells, in cells from the box's low corner
+        gap = ((offset[:, None] - torch.arange(cells)[None]).abs() - 1).clamp(min=0)  # (2c, c), in cells
+        steps = torch.arange(int(gap.max()) + 1, dtype=torch.float64)
+        kernel = (-0.5 * (steps[None, None] * size[:, :, None]).square()).float().exp_()  # (G, 2, gaps)
+        ex, ey = kernel[:, 0, gap], kernel[:, 1, gap]  # (G, 2c, c)
+        scale = (self.log_norm - math.log(self.n) + BOUND_SLACK).exp().float()
+        return (ex @ count @ ey.transpose(1, 2)).mul_(scale[:, None, None])  # (G, 2c, 2c)
+
+    def _candidates(self, cloud: torch.Tensor, at: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Whitened points (..., 2) and their map bounds (...) for clouds (...) at points at (..., 2)."""
+        white_x, white_y, bound = self._kernels["bounds"](self.chol[:, 0, 0], self.chol[:, 1, 0], self.chol[:, 1, 1],
+                                                         self.lo, self.map_size, self.bound_map, cloud, at)
+        return torch.stack([white_x, white_y], -1), bound
+
     def scores(self, paths: np.ndarray, windows: np.ndarray | None = None) -> np.ndarray:
         """Collision score of each path: max clipped log-density over its way-points and ``windows``.
 
         paths (P, T, 2); windows: indices of the windows to score against (default all) -> (P,).
-
-        Exact, without evaluating every KDE at every way-point (branch and bound): the log-density
-        of a cloud at a point is at most the kernel's value at the nearest point of the cloud's
-        whitened bounding box, and tighter bounds come from the coarse-to-fine grids (GRID_CELLS).
-        A way-point that every path shares (the goal) is scored once and is every path's first
-        lower bound. Then, bound by bound, each path's candidate with the highest bound is
-        evaluated, and only candidates whose bound still exceeds the path's best value (and the
-        floor) go on to the next bound and, at the end, to exact evaluation.
         """
-        p, t, _ = paths.shape
-        idx = torch.arange(self.windows) if windows is None else torch.as_tensor(np.asarray(windows), dtype=torch.long)
-        best = torch.full((p,), SCORE_FLOOR, dtype=torch.float64)
-        if len(idx) == 0 or p == 0:
-            return best.numpy()
-        pts = torch.as_tensor(paths, dtype=torch.float64)
-        shared = (pts == pts[:1]).all(dim=2).all(dim=0)  # (T,) way-points equal on every path
-        # Candidates: pair (j, s) is way-point s under the KDE of window j at step s (per-step) or
-        # over all steps (pooled); cloud index of each pair, for the given way-point steps.
-        def clouds_at(steps: torch.Tensor) -> torch.Tensor:
-            if self.kde == "per-step":
-                return (idx[:, None] * self.steps + steps[None]).reshape(-1)
-            return idx[:, None].expand(len(idx), len(steps)).reshape(-1)
+        use = torch.ones(1, self.windows, dtype=torch.bool)
+        if windows is not None:
+            use[:] = False
+            use[0, torch.as_tensor(np.asarray(windows), dtype=torch.long)] = True
+        return self._scores(torch.as_tensor(paths, dtype=torch.float64)[None], use)[0].numpy()
 
-        steps = torch.arange(t)
-        if shared.any():
-            cloud = clouds_at(steps[shared])
-            at = pts[0, steps[shared]][None].expand(len(idx), -1, 2).reshape(-1, 2)
-            best[:] = self._log_density(cloud, self._whiten(cloud, at)).max().clamp(min=SCORE_FLOOR)
-            steps = steps[~shared]
-            if len(steps) == 0:
-                return best.numpy()
-        # Pairs (j, s) whose cloud is far from every path's way-point s are dropped before the
-        # per-path work: the Mahalanobis distance is at least the Euclidean one over the kernel's
-        # largest standard deviation, and the Euclidean one at least the gap between the cloud's
-        # box and the box of the paths' way-points s.
-        pair_cloud = clouds_at(steps)  # (J x S,), window-major
-        pair_step = steps.repeat(len(idx))
-        lo, hi = pts.amin(0)[pair_step], pts.amax(0)[pair_step]  # (J x S, 2) box of the way-points
+    def scores_without(self, paths: np.ndarray, robots: np.ndarray) -> np.ndarray:
+        """Scores of B robots' paths at once, each against every window but its own.
+
+        paths (B, P, T, 2); robots (B,) window index of each robot -> (B, P).
+        """
+        use = torch.ones(len(robots), self.windows, dtype=torch.bool)
+        use[torch.arange(len(robots)), torch.as_tensor(np.asarray(robots), dtype=torch.long)] = False
+        return self._scores(torch.as_tensor(paths, dtype=torch.float64), use).numpy()
+
+    def _scores(self, pts: torch.Tensor, use: torch.Tensor) -> torch.Tensor:
+        """pts (B, P, T, 2), use (B, J) windows each batch row is scored against -> (B, P).
+
+        Exact, without evaluating every KDE at every way-point (branch and bound):
+        1. a way-point that all of a row's paths share (the goal) is scored once, and its value is
+           the first lower bound of all of them;
+        2. (window, step) pairs whose samples lie too far from all the row's way-points at that
+           step to reach that bound are dropped: the Mahalanobis distance is at least the
+           Euclidean one over the kernel's largest standard deviation, and the Euclidean one at
+           least the gap between the cloud's box and the box of the way-points;
+        3. every remaining (path, window, step) candidate gets an upper bound from its cloud's
+           bound map (:meth:`_bound_map`), and the candidates are evaluated exactly best first --
+           each path's highest bound first, a few at a time -- until no bound exceeds the path's
+           best value (or the floor).
+        """
+        b, p, t, _ = pts.shape
+        best = torch.full((b, p), SCORE_FLOOR, dtype=torch.float64)
+        if p == 0 or not use.any():
+            return best
+        # Candidate pairs (window j, step s): way-point s under the KDE of window j at step s
+        # (per-step) or over all steps (pooled); window-major.
+        pair_window = torch.arange(self.windows).repeat_interleave(t)
+        pair_step = torch.arange(t).repeat(self.windows)
+        pair_cloud = pair_window * self.steps + pair_step if self.kde == "per-step" else pair_window
+        shared = (pts == pts[:, :1]).all(dim=3).all(dim=1)  # (B, T) way-points equal on all a row's paths
+        valid = use[:, pair_window]  # (B, J x T)
+        at_shared = valid & shared[:, pair_step]
+        if at_shared.any():
+            bi, ci = torch.nonzero(at_shared, as_tuple=True)
+            cloud = pair_cloud[ci]
+            ll = self._log_density(cloud, self._whiten(cloud, pts[bi, 0, pair_step[ci]]))
+            best = best.scatter_reduce(0, bi[:, None].expand(-1, p), ll[:, None].expand(-1, p), reduce="amax")
+        lo, hi = pts.amin(1)[:, pair_step], pts.amax(1)[:, pair_step]  # (B, J x T, 2) box of the way-points
         gap = (self.world_lo[pair_cloud] - hi).clamp(min=0) + (lo - self.world_hi[pair_cloud]).clamp(min=0)
         far = self.log_norm[pair_cloud] - 0.5 * gap.pow(2).sum(-1) / self.var_max[pair_cloud] + BOUND_SLACK
-        keep = far > best[0]  # every path's best is the same so far
-        if not keep.any():
-            return best.numpy()
-        cloud = pair_cloud[keep][None].expand(p, -1)  # (P, C) candidate clouds
-        at = pts[:, pair_step[keep]]  # (P, C, 2)
-        white_at = self._whiten(cloud, at)
-        gap = (self.lo[cloud] - white_at).clamp(min=0) + (white_at - self.hi[cloud]).clamp(min=0)
-        bound = -0.5 * gap.pow(2).sum(-1) + self.log_norm[cloud]  # (P, C) >= each candidate's log-density
-        rows = torch.arange(p)
-        for level in range(len(self.grids)):
-            pi, ci = torch.nonzero(bound > best[:, None], as_tuple=True)
-            if len(pi) == 0:
-                return best.numpy()
-            bound[pi, ci] = self._grid_bound(level, cloud[pi, ci], white_at[pi, ci])
-            # Each path's candidate with the highest bound is evaluated; its value prunes the rest.
-            top = bound.argmax(1)
-            live = torch.nonzero(bound[rows, top] > best).flatten()
-            if len(live):
-                ll = self._log_density(cloud[live, top[live]], white_at[live, top[live]])
-                best[live] = torch.maximum(best[live], ll)
-                bound[live, top[live]] = -math.inf
-        pi, ci = torch.nonzero(bound > best[:, None], as_tuple=True)
-        if len(pi):
-            best = best.scatter_reduce(0, pi, self._log_density(cloud[pi, ci], white_at[pi, ci]), reduce="amax")
-        return best.numpy()
+        keep = valid & ~shared[:, pair_step] & (far > best[:, :1])  # a row's paths share their best so far
+        count = keep.sum(1)
+        width = int(count.max())
+        if width == 0:
+            return best
+        # Each row's kept pairs first, padded to the widest row (padding: bound -inf).
+        order = torch.argsort((~keep).to(torch.int8), dim=1, stable=True)[:, :width]  # (B, C)
+        pad = torch.arange(width)[None] >= count[:, None]
+        cloud = pair_cloud[order][:, None].expand(b, p, width).reshape(b * p, width)  # (B x P, C)
+        at = pts[torch.arange(b)[:, None, None], torch.arange(p)[None, :, None], pair_step[order][:, None]]
+        white_at, bound = self._candidates(cloud, at.reshape(b * p, width, 2))  # bound: (B x P, C)
+        bound.view(b, p, width).masked_fill_(pad[:, None], -math.inf)
+        best = best.reshape(-1)
+        self._evaluate_top(bound, best, cloud, white_at, 1)  # each path's most promising candidate first
+        # The candidates still above their path's best, each row sorted by bound (highest first),
+        # are then evaluated column block by column block until no bound exceeds its path's best.
+        alive = bound > best[:, None]
+        depth = int(alive.sum(1).max())
+        if depth:
+            bound, col = bound.masked_fill_(~alive, -math.inf).topk(depth, dim=1)  # (B x P, D)
+            cloud, white_at = cloud.gather(1, col), white_at.gather(1, col[..., None].expand(-1, -1, 2))
+            for a in range(0, depth, TOP_PER_ROUND):
+                pi, ci = torch.nonzero(bound[:, a:a + TOP_PER_ROUND] > best[:, None], as_tuple=True)
+                if len(pi) == 0:
+                    break
+                ci += a
+                best.scatter_reduce_(0, pi, self._log_density(cloud[pi, ci], white_at[pi, ci]), reduce="amax")
+        return best.view(b, p)
 
-    def _grid_bound(self, level: int, cloud: torch.Tensor, white_at: torch.Tensor) -> torch.Tensor:
-        """Upper bound on the log-density of each cloud (R,) at its whitened point (R, 2), taking every
-        sample of a grid cell at the cell's nearest point to the query (see :func:`grid_log_bound`)."""
-        count, size = self.grids[level]
-        log_total = self._kernels["grid"](count, self.lo, size, cloud, white_at)
-        return log_total - math.log(self.n) + self.log_norm[cloud] + BOUND_SLACK
+    def _evaluate_top(self, bound: torch.Tensor, best: torch.Tensor, cloud: torch.Tensor, white_at: torch.Tensor,
+                      k: int) -> bool:
+        """Evaluate, for each path (row) with a candidate bound above its best value, its ``k``
+        highest-bound candidates that are; raise ``best`` and retire them (bound -inf), in place.
+        False when no row had one."""
+        rows = torch.nonzero((bound > best[:, None]).any(1)).flatten()
+        if len(rows) == 0:
+            return False
+        top_bound, top = bound[rows].topk(min(k, bound.shape[1]), dim=1)  # (L, k)
+        pi, kj = torch.nonzero(top_bound > best[rows, None], as_tuple=True)
+        pi, ci = rows[pi], top[pi, kj]
+        ll = self._log_density(cloud[pi, ci], white_at[pi, ci])
+        best.scatter_reduce_(0, pi, ll, reduce="amax")
+        bound[pi, ci] = -math.inf
+        return True
 
     def _whiten(self, cloud: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """Points x (..., 2) in the whitened frame of their clouds (...,): L^-1 x, L lower-triangular."""
@@ -288,36 +369,30 @@ def kernel_log_sum(white_x: torch.Tensor, white_y: torch.Tensor, cloud: torch.Te
     """log sum_i exp(-|q_r - w_ci|^2 / 2) for whitened samples (G, n) (x and y parts), clouds (R,),
     whitened points q (R, 2) -> (R,).
 
-    Elementwise per point, not with torch.cdist, whose matrix-product path rounds a point
-    differently depending on the batch: a point's value does not depend on what else is evaluated
-    with it, so equal points get equal scores.
+    One pass, without the usual log-sum-exp shift: the kernel covariance carries a 1e-12 ridge, so
+    ``log_norm`` is at most ~26 and a log-density above SCORE_FLOOR needs a term above exp(-46),
+    far from float64's underflow (exp(-708)); a sum that underflows to 0 gives -inf, clipped to the
+    floor, which is right. Skipping the shift's extra pass over the samples makes the compiled
+    kernel ~5x faster. Elementwise per point, not with torch.cdist, whose matrix-product path
+    rounds a point differently depending on the batch.
     """
+    dx = q[:, :1] - white_x[cloud]  # (R, n)
     dy = q[:, 1:] - white_y[cloud]
-    maha = (q[:, :1] - white_x[cloud]).square_().addcmul_(dy, dy)  # (R, n), in place: eager speed
-    low = maha.amin(1, keepdim=True)
-    return maha.sub_(low).mul_(-0.5).exp_().sum(1).log_() - 0.5 * low[:, 0]
+    return (-0.5 * (dx * dx + dy * dy)).exp().sum(1).log()
 
 
-def grid_log_bound(count: torch.Tensor, lo: torch.Tensor, size: torch.Tensor, cloud: torch.Tensor,
-                   q: torch.Tensor) -> torch.Tensor:
-    """log sum over the cells of a grid of count x exp(-gap^2 / 2), gap = distance from the whitened
-    point to the cell: at least :func:`kernel_log_sum` of the samples binned into it.
-
-    count (G, c, c) float32 sample counts, lo (G, 2) grid origins, size (G, 2) cell sizes,
-    clouds (R,), points q (R, 2) -> (R,). The squared distance to a cell splits into a row and a
-    column part, so the sum is a bilinear form ex^T count ey. A sum that underflows float32 gives
-    +inf (no bound), which sends the candidate on to exact evaluation.
-    """
-    cells = count.shape[-1]
-    s = size[cloud]  # (R, 2)
-    u = ((q - lo[cloud]) / s)[..., None]  # (R, 2, 1) query in cell units
-    i = torch.arange(cells, dtype=q.dtype, device=q.device)
-    gap = ((i - u).clamp(min=0) + (u - i - 1).clamp(min=0)) * s[..., None]  # (R, 2, cells)
-    e = -0.5 * gap * gap
-    shift = e.amax(2, keepdim=True)  # exponents relative to the nearest row and column
-    w = (e - shift).float().exp()
-    total = (torch.bmm(w[:, 0, None], count[cloud]).squeeze(1) * w[:, 1]).sum(1).double()
-    return torch.where(total > 0, total.log(), math.inf) + shift.sum((1, 2))
+def whiten_and_bound(l00: torch.Tensor, l10: torch.Tensor, l11: torch.Tensor, lo: torch.Tensor, size: torch.Tensor,
+                     bound_map: torch.Tensor, cloud: torch.Tensor, at: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Whiten points at (..., 2) by their clouds' (...) Cholesky factors (entries l00, l10, l11 (G,))
+    and look their cells up in the bound maps (G, 2c, 2c) over boxes from lo (G, 2) in cells of
+    size (G, 2) -> whitened x, y and log bound (...). Points beyond a map take its border cell:
+    moving a point that lies outside the sample box towards it brings it nearer every sample."""
+    side = bound_map.shape[-1]
+    wx = at[..., 0] / l00[cloud]
+    wy = (at[..., 1] - l10[cloud] * wx) / l11[cloud]
+    ux = ((wx - lo[cloud, 0]) / size[cloud, 0]).floor().add(side // 4).clamp(0, side - 1).long()
+    uy = ((wy - lo[cloud, 1]) / size[cloud, 1]).floor().add(side // 4).clamp(0, side - 1).long()
+    return wx, wy, bound_map.view(-1)[(cloud * side + ux) * side + uy].double().log()
 
 
 _COMPILED: dict[str, object] = {}
@@ -325,7 +400,7 @@ _COMPILED: dict[str, object] = {}
 
 def _kernels(compiled: bool) -> dict:
     """The two hot kernels, eager or through torch.compile (built once per process)."""
-    eager = {"exact": kernel_log_sum, "grid": grid_log_bound}
+    eager = {"exact": kernel_log_sum, "bounds": whiten_and_bound}
     if not compiled:
         return eager
     if not _COMPILED:
@@ -334,7 +409,8 @@ def _kernels(compiled: bool) -> dict:
             w, q = torch.zeros(2, 3, dtype=torch.float64), torch.zeros(3, 2, dtype=torch.float64)
             c = torch.tensor([0, 1, 1])
             kernels["exact"](w, w, c, q)
-            kernels["grid"](torch.ones(2, 4, 4), w[:, :2], torch.ones(2, 2, dtype=torch.float64), c, q)
+            one = torch.ones(2, dtype=torch.float64)
+            kernels["bounds"](one, one - 1, one, q[:2], q[:2] + 1, torch.ones(2, 4, 4), c, q)
         except Exception as e:  # noqa: BLE001 -- any backend failure: fall back to the same code, eager
             warnings.warn(f"navsim: torch.compile failed ({type(e).__name__}: {str(e).splitlines()[0][:200]}); "
                           "running the KDE kernels eagerly (slower; scores equal to ~1e-15)", stacklevel=3)
@@ -443,27 +519,47 @@ def simulate(windows: TrajWindows, samples: np.ndarray, n_paths: int = 100, repe
     from tqdm import tqdm
 
     scenes = find_scenes(windows) if scenes is None else scenes
-    # Scenes outer, repeats inner, one generator per repeat: each generator makes the same draws in
-    # the same order as a repeat-by-repeat loop would, while the KDEs of a frame's windows are built
-    # once for all its robots and the repeats' paths are scored together.
+    # Scenes outer, repeats inner, one generator per repeat for the paths: each makes the same draws
+    # in the same order as a repeat-by-repeat loop would, while the KDEs of a frame's windows are
+    # built once for all its robots, whose paths (all repeats) are scored together. The picks
+    # (ties, random path) draw from generators of their own, so that no score can change the paths.
     rngs = [np.random.default_rng(seed * 1000 + rep) for rep in range(repeats)]
+    pick_rngs = [np.random.default_rng([seed, rep, 1]) for rep in range(repeats)]
     picked_safe, picked_random = np.zeros((repeats, len(scenes)), bool), np.zeros((repeats, len(scenes)), bool)
     all_scores, all_labels = [[] for _ in range(repeats)], [[] for _ in range(repeats)]
-    members, clouds = None, None
-    for i, sc in enumerate(tqdm(scenes, desc="navsim", unit="scene", disable=not progress, leave=False)):
-        group = np.union1d(sc.neighbours, [sc.robot])
-        if members is None or not np.array_equal(group, members):
-            members, clouds = group, Clouds(samples[group], kde, compiled)
-        start, goal = windows.obs[sc.robot, -1].astype(float), windows.fut[sc.robot, -1].astype(float)
-        paths = bezier_paths(start, goal, n_paths, rngs, windows.t_fut, control=control)  # (R x P, T, 2)
-        scores = clouds.scores(paths, np.searchsorted(members, sc.neighbours)).reshape(repeats, n_paths)
-        labels = collision_labels(paths, windows.fut[sc.neighbours]).reshape(repeats, n_paths)
-        for rep, rng in enumerate(rngs):
-            lowest = np.flatnonzero(scores[rep] == scores[rep].min())
-            picked_safe[rep, i] = labels[rep, rng.choice(lowest)]
-            picked_random[rep, i] = labels[rep, rng.integers(n_paths)]
-            all_scores[rep].append(scores[rep])
-            all_labels[rep].append(labels[rep])
+    groups = [np.union1d(sc.neighbours, [sc.robot]) for sc in scenes]
+    for sc, group in zip(scenes, groups):
+        if len(group) != len(sc.neighbours) + 1:
+            raise ValueError(f"navsim scene of window {sc.robot}: the robot is among its own neighbours "
+                             "or a neighbour is listed twice")
+    members, clouds, i = None, None, 0
+    bar = tqdm(total=len(scenes), desc="navsim", unit="scene", disable=not progress, leave=False)
+    while i < len(scenes):
+        end = i + 1  # the next scenes with the same windows (a frame's robots) go in one batch
+        while end < len(scenes) and end - i < ROBOTS_PER_CALL and np.array_equal(groups[end], groups[i]):
+            end += 1
+        if members is None or not np.array_equal(groups[i], members):
+            members, clouds = groups[i], Clouds(samples[groups[i]], kde, compiled)
+        batch = scenes[i:end]
+        robots = [sc.robot for sc in batch]
+        paths = bezier_paths(windows.obs[robots, -1].astype(float), windows.fut[robots, -1].astype(float),
+                             n_paths, rngs, windows.t_fut, control=control)  # (B, R x P, T, 2)
+        own = np.searchsorted(members, robots)
+        batch_scores = clouds.scores_without(paths, own)
+        near = closest_approach(paths.reshape(-1, *paths.shape[2:]), windows.fut[members]).reshape(*paths.shape[:2], -1)
+        near[np.arange(len(batch)), :, own] = np.inf  # (B, R x P, J): a robot is not its own neighbour
+        for k in range(len(batch)):
+            scores = batch_scores[k].reshape(repeats, n_paths)
+            labels = (np.sqrt(near[k].min(1)) < COLLISION_RADIUS).reshape(repeats, n_paths)
+            for rep, rng in enumerate(pick_rngs):
+                lowest = np.flatnonzero(scores[rep] == scores[rep].min())
+                picked_safe[rep, i + k] = labels[rep, rng.choice(lowest)]
+                picked_random[rep, i + k] = labels[rep, rng.integers(n_paths)]
+                all_scores[rep].append(scores[rep])
+                all_labels[rep].append(labels[rep])
+        bar.update(len(batch))
+        i = end
+    bar.close()
     per_repeat = []
     for rep in range(repeats):
         scores, labels = np.concatenate(all_scores[rep]), np.concatenate(all_labels[rep])

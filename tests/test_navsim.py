@@ -135,6 +135,30 @@ def test_scores_equal_scipy_kdes_evaluated_everywhere(kde):
     np.testing.assert_allclose(collision_scores(paths[:40], samples, kde), ref[:40], rtol=0, atol=1e-9)
 
 
+def test_bound_maps_never_fall_below_the_density():
+    """The map bound of a cloud at a point is at least its exact log-density, inside the sample
+    box, around it and far beyond the map (border cells), wherever that density could count
+    (above the floor; below it float32 may underflow to -inf); and it is tight enough to prune."""
+    import torch
+
+    from bitrap.navsim import Clouds
+
+    rng = np.random.default_rng(3)
+    modes = rng.normal(0, 2, (4, 1, 1, 2))  # two windows, each a two-mode cloud per step
+    samples = np.concatenate([modes[:2] + rng.normal(0, 0.3, (2, 300, 3, 2)),
+                              modes[2:] + rng.normal(0, [0.05, 0.8], (2, 300, 3, 2))], axis=1)
+    clouds = Clouds(samples)
+    cloud = torch.as_tensor(rng.integers(0, clouds.windows * clouds.steps, 4000))
+    at = torch.as_tensor(np.concatenate([rng.normal(0, 3, (3000, 2)), rng.normal(0, 60, (1000, 2))]))
+    white_at, bound = clouds._candidates(cloud, at)
+    exact = clouds._log_density(cloud, white_at)
+    counts = exact > SCORE_FLOOR - 10
+    assert bool((bound[counts] >= exact[counts]).all()) and bool((exact[bound < SCORE_FLOOR] < SCORE_FLOOR).all())
+    assert (~counts).sum() > 100  # the far points were far
+    near = exact > SCORE_FLOOR
+    assert near.sum() > 1000 and float((bound - exact)[near].median()) < 1.0
+
+
 def test_compiled_kernels_give_the_eager_scores():
     from bitrap.navsim import Clouds
 
@@ -153,6 +177,17 @@ def test_paths_of_several_generators_are_their_own_draws_concatenated():
     together = bezier_paths(start, goal, 9, [np.random.default_rng(s) for s in range(3)])
     apart = np.concatenate([bezier_paths(start, goal, 9, np.random.default_rng(s)) for s in range(3)])
     np.testing.assert_array_equal(together, apart)
+
+
+@pytest.mark.parametrize("control", ["box", "corridor"])
+def test_paths_of_several_robots_are_their_calls_one_after_the_other(control):
+    starts, goals = np.array([[1.0, 2.0], [0.0, 0.0], [3.0, 3.0]]), np.array([[5.0, -1.0], [0.0, 0.0], [3.2, 2.9]])
+    a, b = [np.random.default_rng(s) for s in range(2)], [np.random.default_rng(s) for s in range(2)]
+    together = bezier_paths(starts, goals, 7, a, control=control)
+    apart = np.stack([bezier_paths(s, g, 7, b, control=control) for s, g in zip(starts, goals)])
+    assert together.shape == (3, 14, 12, 2)
+    np.testing.assert_array_equal(together, apart)
+    assert all(x.random() == y.random() for x, y in zip(a, b))
 
 
 def test_find_scenes_groups_by_file_and_frame():
@@ -229,8 +264,8 @@ def test_model_label_names_the_widths():
 
 @pytest.mark.parametrize("kde", ["per-step", "pooled"])
 def test_batched_simulation_equals_the_repeat_by_repeat_loop(kde):
-    """simulate() scores all repeats of a scene at once and reuses a frame's KDEs across its robots;
-    the result must be what scoring each scene of each repeat on its own gives."""
+    """simulate() scores all repeats of a frame's robots at once and reuses the frame's KDEs; the
+    result must be what scoring each scene of each repeat on its own gives."""
     from bitrap.data.simulator import simulate_windows
     from bitrap.navsim import curves, simulate
 
@@ -243,15 +278,15 @@ def test_batched_simulation_equals_the_repeat_by_repeat_loop(kde):
     scenes = find_scenes(w)
     got = simulate(w, samples, n_paths=30, repeats=3, seed=4, kde=kde, progress=False)
     for rep in range(3):
-        r = np.random.default_rng(4 * 1000 + rep)
+        r, pick = np.random.default_rng(4 * 1000 + rep), np.random.default_rng([4, rep, 1])
         safe, rand, all_s, all_l = [], [], [], []
         for sc in scenes:
             start, goal = w.obs[sc.robot, -1].astype(float), w.fut[sc.robot, -1].astype(float)
             paths = bezier_paths(start, goal, 30, r, w.t_fut)
             labels = collision_labels(paths, w.fut[sc.neighbours])
             scores = collision_scores(paths, samples[sc.neighbours], kde)
-            safe.append(labels[r.choice(np.flatnonzero(scores == scores.min()))])
-            rand.append(labels[r.integers(30)])
+            safe.append(labels[pick.choice(np.flatnonzero(scores == scores.min()))])
+            rand.append(labels[pick.integers(30)])
             all_s.append(scores)
             all_l.append(labels)
         s, lab = np.concatenate(all_s), np.concatenate(all_l)
