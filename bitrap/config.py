@@ -108,12 +108,28 @@ class RunConfig:
 
 
 @dataclass
+class DistillConfig:
+    """Training a narrow model against a trained wide one (distill.* keys; off while ``teacher`` is empty).
+
+    See :mod:`bitrap.distill`. The teacher must have been trained on the same data, held-out scene
+    and protocol, so that it never saw the student's test split.
+    """
+    teacher: str = ""  # teacher run directory (its ``best`` checkpoint, chosen on validation); may
+    # hold {scene}, {seed} and {protocol}, filled from data.scene, run.seed and data.protocol
+    weight: float = 1.0  # weight of the path-matching term (metres, summed over steps like the path loss)
+    samples: int = 4  # prior samples per agent and step whose paths the student matches
+    freeze: bool = True  # start from the teacher's weights wherever the shapes agree, and train only the
+    # decoder: the encoder, latent nets and goal head stay the teacher's, so the goals are its goals
+
+
+@dataclass
 class Config:
     """A run's full configuration; saved as config.yaml next to its checkpoints."""
     data: DataConfig = field(default_factory=DataConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
 
     def to_dict(self) -> dict:
         """Plain nested dict (tuples as lists), as written to YAML."""
@@ -158,6 +174,11 @@ class Config:
              "ade | fde"),
             (self.optim.batch_size > 0, "optim.batch_size", self.optim.batch_size, "> 0"),
             (self.model.k_train > 0, "model.k_train", self.model.k_train, "> 0"),
+            (self.distill.samples > 0, "distill.samples", self.distill.samples, "> 0"),
+            (self.distill.weight >= 0, "distill.weight", self.distill.weight, ">= 0"),
+            (not self.distill.teacher or self.model.variant in ("bitrap_np", "trap_np"), "distill.teacher",
+             self.distill.teacher, f"empty for model.variant={self.model.variant!r} (distillation is for the "
+             "Gaussian-latent models, bitrap_np and trap_np)"),
         ]
         errors = [f"{k}={v!r}: expected {want}" for ok, k, v, want in checks if not ok]
         if errors:

@@ -316,7 +316,7 @@ class Clouds:
         white_at, bound = self._candidates(cloud, at.reshape(b * p, width, 2))  # bound: (B x P, C)
         bound.view(b, p, width).masked_fill_(pad[:, None], -math.inf)
         best = best.reshape(-1)
-        self._evaluate_top(bound, best, cloud, white_at, 1)  # each path's most promising candidate first
+        self._evaluate_first(bound, best, cloud, white_at)  # each path's most promising candidate first
         # The candidates still above their path's best, each row sorted by bound (highest first),
         # are then evaluated column block by column block until no bound exceeds its path's best.
         alive = bound > best[:, None]
@@ -332,21 +332,17 @@ class Clouds:
                 best.scatter_reduce_(0, pi, self._log_density(cloud[pi, ci], white_at[pi, ci]), reduce="amax")
         return best.view(b, p)
 
-    def _evaluate_top(self, bound: torch.Tensor, best: torch.Tensor, cloud: torch.Tensor, white_at: torch.Tensor,
-                      k: int) -> bool:
-        """Evaluate, for each path (row) with a candidate bound above its best value, its ``k``
-        highest-bound candidates that are; raise ``best`` and retire them (bound -inf), in place.
-        False when no row had one."""
-        rows = torch.nonzero((bound > best[:, None]).any(1)).flatten()
-        if len(rows) == 0:
-            return False
-        top_bound, top = bound[rows].topk(min(k, bound.shape[1]), dim=1)  # (L, k)
-        pi, kj = torch.nonzero(top_bound > best[rows, None], as_tuple=True)
-        pi, ci = rows[pi], top[pi, kj]
-        ll = self._log_density(cloud[pi, ci], white_at[pi, ci])
-        best.scatter_reduce_(0, pi, ll, reduce="amax")
+    def _evaluate_first(self, bound: torch.Tensor, best: torch.Tensor, cloud: torch.Tensor,
+                        white_at: torch.Tensor) -> None:
+        """For each path (row) whose highest candidate bound is above its best value, evaluate that
+        candidate; raise ``best`` and retire it (bound -inf), in place."""
+        top_bound, top = bound.max(dim=1)  # (R,)
+        pi = torch.nonzero(top_bound > best).flatten()
+        if len(pi) == 0:
+            return
+        ci = top[pi]
+        best.scatter_reduce_(0, pi, self._log_density(cloud[pi, ci], white_at[pi, ci]), reduce="amax")
         bound[pi, ci] = -math.inf
-        return True
 
     def _whiten(self, cloud: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """Points x (..., 2) in the whitened frame of their clouds (...,): L^-1 x, L lower-triangular."""

@@ -41,7 +41,8 @@ REFERENCES = {("bitrap_np", "legacy"): ("paper", PAPER_NP),
               ("bitrap_np", "honest"): ("official code, leak fixed", OFFICIAL_FIXED_NP),
               ("bitrap_gmm", "legacy"): ("paper", PAPER_GMM),
               ("bitrap_np_separate", "legacy"): ("paper", PAPER_NP),
-              ("bitrap_np_separate", "honest"): ("official code, leak fixed", OFFICIAL_FIXED_NP)}
+              ("bitrap_np_separate", "honest"): ("official code, leak fixed", OFFICIAL_FIXED_NP),
+              ("bitrap_np_bwd32_distill", "honest"): ("official code, leak fixed", OFFICIAL_FIXED_NP)}
 
 
 def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds: tuple[int, ...] = (0,),

@@ -25,6 +25,7 @@ from bitrap.checkpoint import load_optimizer_state, read_meta, resolve_checkpoin
 from bitrap.config import Config, ConfigError, OptimConfig, save_config
 from bitrap.data import TrajWindows, load_split
 from bitrap.device import autocast, resolve_device
+from bitrap.distill import distill_loss, load_teacher
 from bitrap.evaluate import sample_futures
 from bitrap.metrics import ade_fde
 from bitrap.models import build_model
@@ -107,14 +108,22 @@ def _distributed() -> tuple[int, int, int]:
 
 
 class _LossModule(torch.nn.Module):
-    """Routes model.loss through forward, so DistributedDataParallel sees the call."""
+    """Routes model.loss (plus the distillation term, with a teacher) through forward, so
+    DistributedDataParallel sees the call."""
 
-    def __init__(self, model: torch.nn.Module):
+    def __init__(self, model: torch.nn.Module, teacher: torch.nn.Module | None = None, distill=None):
         super().__init__()
         self.model = model
+        self.teacher = [teacher]  # in a list: not a submodule, so neither saved nor given to DDP
+        self.distill = distill
 
     def forward(self, batch, step: int, optim) -> dict:
-        return self.model.loss(batch, step, optim)
+        losses = self.model.loss(batch, step, optim)
+        if self.teacher[0] is not None:
+            d = distill_loss(self.model, self.teacher[0], batch, self.distill.samples)
+            losses["distill"] = d
+            losses["loss"] = losses["loss"] + self.distill.weight * d
+        return losses
 
 
 def _rank_checksums(model: torch.nn.Module, world: int) -> list[list[float]]:
@@ -156,8 +165,9 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
     if len(train) == 0 or len(val) == 0:
         raise ValueError(f"empty split: {len(train)} training and {len(val)} validation windows")
     model = build_model(cfg.model, cfg.data.t_fut, dt=train.dt).to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.optim.lr)
-    loss_fn = _LossModule(model)
+    teacher = load_teacher(cfg, model, device) if cfg.distill.teacher else None
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.optim.lr)
+    loss_fn = _LossModule(model, teacher, cfg.distill)
     if world > 1:  # same start weights on every rank, then gradients averaged every step
         from torch.nn.parallel import DistributedDataParallel
 
