@@ -57,6 +57,9 @@ class ModelConfig:
     backward_input: int = 0  # width of the backward GRU's input (0 = decoder_input)
     goal_skip: bool = False  # NP only: add a learned per-step multiple of the goal to each way-point
     # (starting as the straight line to it), for narrow backward decoders; not in the paper
+    backward_context: bool = False  # NP only: add a per-agent projection of the forward decoder's state
+    # at each step to the backward GRU's input at that step (computed once per agent), so that a narrow
+    # backward GRU sees the wide agent context along the whole rollout; not in the paper
     dropout: float = 0.25
     k_train: int = 20  # latent samples per agent in the best-of-many training loss
     best_of_many: str = "goal"  # goal: the sample nearest the true goal scores goal and path (official);
@@ -174,6 +177,8 @@ class Config:
              "ade | fde"),
             (self.optim.batch_size > 0, "optim.batch_size", self.optim.batch_size, "> 0"),
             (self.model.k_train > 0, "model.k_train", self.model.k_train, "> 0"),
+            (not self.model.backward_context or self.model.variant == "bitrap_np", "model.backward_context",
+             self.model.backward_context, f"false for model.variant={self.model.variant!r} (bitrap_np only)"),
             (self.distill.samples > 0, "distill.samples", self.distill.samples, "> 0"),
             (self.distill.weight >= 0, "distill.weight", self.distill.weight, ">= 0"),
             (not self.distill.teacher or self.model.variant in ("bitrap_np", "trap_np"), "distill.teacher",

@@ -58,7 +58,8 @@ class BiTraP(nn.Module):
         self.goal_head = mlp([h + z, *cfg.mlp, cfg.output_dim])
         self.decoder = BidirectionalDecoder(h, cfg.decoder_input, cfg.output_dim, horizon,
                                             backward=cfg.variant != "trap_np", backward_hidden=cfg.backward_hidden,
-                                            backward_input=cfg.backward_input, goal_skip=cfg.goal_skip)
+                                            backward_input=cfg.backward_input, goal_skip=cfg.goal_skip,
+                                            backward_context=cfg.backward_context)
 
     @property
     def latent_dim(self) -> int:

@@ -148,11 +148,15 @@ class BidirectionalDecoder(nn.Module):
     ``goal_skip`` adds a learned per-step multiple of the goal to each way-point (initially the
     straight line to it, ``(t + 1) / T``), so that a narrow backward GRU only has to learn the
     deviation from that line; off in the paper's model.
+    ``backward_context`` adds, at every backward step t, a linear map of the forward state of step t
+    to the backward GRU's input (the map runs once per agent, the sum once per sample), so a narrow
+    backward GRU is fed the wide agent context along the rollout, not only through its first state;
+    off in the paper's model.
     """
 
     def __init__(self, hidden: int, input_size: int, output_dim: int, horizon: int, backward: bool = True,
                  cond_dim: int | None = None, out_params: int | None = None, backward_hidden: int | None = None,
-                 backward_input: int | None = None, goal_skip: bool = False):
+                 backward_input: int | None = None, goal_skip: bool = False, backward_context: bool = False):
         super().__init__()
         self.horizon, self.backward = horizon, backward
         cond_dim = cond_dim or hidden
@@ -169,6 +173,7 @@ class BidirectionalDecoder(nn.Module):
             self.out_bwd = nn.Linear(bwd_hidden, out_params)
             self.out_fwd = nn.Linear(hidden, out_params, bias=False)
             self.goal_skip = None  # (T, D) when on: way-point t gets goal_skip[t] * goal
+            self.bwd_context = nn.Linear(hidden, bwd_input, bias=False) if backward_context else None
             if goal_skip:
                 line = torch.arange(1, horizon + 1, dtype=torch.float32) / horizon
                 self.goal_skip = nn.Parameter(line[:, None].repeat(1, output_dim))
@@ -193,21 +198,26 @@ class BidirectionalDecoder(nn.Module):
         """
         return F.relu(self.bwd_init(cond))
 
-    def roll_backward(self, init: Tensor, first: Tensor, emit) -> list[Tensor]:
+    def roll_backward(self, init: Tensor, first: Tensor, emit, context: Tensor | None = None) -> list[Tensor]:
         """Backward rollout from the initial state ``init`` (R, H_bwd) (see :meth:`backward_init`)
         with first input ``first`` (R, 2), steps T..1.
 
         ``emit(t, state) -> (output, feedback)`` turns the state at step t into that step's output
-        and the 2-d value fed to the next (earlier) step. Returns the outputs in time order 1..T.
+        and the 2-d value fed to the next (earlier) step. ``context`` (B, T, I_bwd), with R = B x K
+        rows ordered agent-major, is added to every row's input at step t. Returns the outputs in
+        time order 1..T.
         """
-        bh = init
-        inp = F.relu(self.bwd_input(first))
-        outs = []
+        def step_input(value: Tensor, t: int) -> Tensor:
+            e = self.bwd_input(value)
+            if context is not None:
+                e = (e.view(context.shape[0], -1, e.shape[-1]) + context[:, None, t]).view(e.shape)
+            return F.relu(e)
+
+        bh, value, outs = init, first, []
         for t in range(self.horizon - 1, -1, -1):
-            bh = self.bwd_cell(inp, bh)
-            out, feedback = emit(t, bh)
+            bh = self.bwd_cell(step_input(value, t), bh)
+            out, value = emit(t, bh)
             outs.append(out)
-            inp = F.relu(self.bwd_input(feedback))
         return outs[::-1]
 
     def forward(self, h: Tensor, goal: Tensor) -> Tensor:
@@ -216,7 +226,9 @@ class BidirectionalDecoder(nn.Module):
         if not self.backward:
             return self._forward_only(h, goal)
         # Way-point = W_b [backward h] + W_f [forward h] (+ skip * goal); W_f [forward h] is per agent.
-        fwd_out = self.out_fwd(self.roll_forward(h))[:, None]  # (B, 1, T, 2)
+        fwd_states = self.roll_forward(h)  # (B, T, H)
+        fwd_out = self.out_fwd(fwd_states)[:, None]  # (B, 1, T, 2)
+        context = self.bwd_context(fwd_states) if self.bwd_context is not None else None  # (B, T, I_bwd)
         if self.goal_skip is not None:
             fwd_out = fwd_out + self.goal_skip.to(goal.dtype) * goal[:, :, None]  # (B, K, T, 2)
         init = self.backward_init(h)[:, None].expand(b, k, -1).reshape(b * k, -1)
@@ -225,7 +237,7 @@ class BidirectionalDecoder(nn.Module):
             out = self.out_bwd(bh).view(b, k, d) + fwd_out[:, :, t]
             return out, out.reshape(b * k, d)
 
-        return torch.stack(self.roll_backward(init, goal.reshape(b * k, d), emit), dim=2)  # (B, K, T, 2)
+        return torch.stack(self.roll_backward(init, goal.reshape(b * k, d), emit, context), dim=2)  # (B, K, T, 2)
 
     def _forward_only(self, h: Tensor, goal: Tensor) -> Tensor:
         b, k, d = goal.shape

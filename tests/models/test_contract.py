@@ -242,3 +242,43 @@ def test_goal_skip_starts_as_the_straight_line_and_learns():
     model.loss(random_batch(16), step=1000, optim=cfg.optim)["loss"].backward()
     assert dec.goal_skip.grad is not None and torch.any(dec.goal_skip.grad != 0)
     assert build_model(small_cfg("bitrap_np").model).decoder.goal_skip is None  # off by default
+
+
+def test_backward_context_matches_a_per_sample_rollout_and_learns():
+    """The per-agent context is added to each sample's backward input at the matching step only."""
+    torch.manual_seed(0)
+    cfg = small_cfg("bitrap_np")
+    cfg.model.backward_hidden = cfg.model.backward_input = 8
+    cfg.model.backward_context = True
+    model = build_model(cfg.model).eval()
+    dec = model.decoder
+    h, goal = torch.randn(3, 32), torch.randn(3, 5, 2)
+    rows = []
+    for a in range(3):
+        states = dec.roll_forward(h[a:a + 1])  # (1, T, H)
+        fwd, ctx = dec.out_fwd(states), dec.bwd_context(states)  # (1, T, 2), (1, T, 8)
+        for k in range(5):
+            bh, value, outs = dec.backward_init(h[a:a + 1]), goal[a, k:k + 1], []
+            for t in range(11, -1, -1):
+                bh = dec.bwd_cell(torch.relu(dec.bwd_input(value) + ctx[:, t]), bh)
+                value = dec.out_bwd(bh) + fwd[:, t]
+                outs.append(value)
+            rows.append(torch.stack(outs[::-1], 1))
+    torch.testing.assert_close(dec(h, goal), torch.cat(rows).view(3, 5, 12, 2))
+    with torch.no_grad():  # the context changes the paths: it is not silently unused
+        dec.bwd_context.weight.zero_()
+    assert not torch.allclose(dec(h, goal), torch.cat(rows).view(3, 5, 12, 2))
+    model.train()
+    model.loss(random_batch(16), step=1000, optim=cfg.optim)["loss"].backward()
+    assert dec.bwd_context.weight.grad is not None and torch.any(dec.bwd_context.weight.grad != 0)
+    assert build_model(small_cfg("bitrap_np").model).decoder.bwd_context is None  # off by default
+
+
+@pytest.mark.parametrize("variant", ["bitrap_gmm", "trap_np", "bitrap_d"])
+def test_backward_context_is_refused_outside_bitrap_np(variant):
+    from bitrap.config import ConfigError
+    cfg = small_cfg(variant)
+    cfg.model.backward_context = True
+    with pytest.raises(ConfigError, match="model.backward_context"):
+        cfg.validate()
+
