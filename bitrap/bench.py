@@ -214,14 +214,14 @@ SECTIONS = ("train", "inference", "online", "onnx", "predict", "kde")
 ONLINE_MODELS = ((256, "eth-ucy-np"), (64, None), (32, "eth-ucy-np-small"))
 BWD32 = {"backward_hidden": 32, "backward_input": 32}  # configs/eth_ucy/bitrap_np_bwd32.yaml
 BWD48 = {"backward_hidden": 48, "backward_input": 48}  # configs/eth_ucy/bitrap_np_bwd48.yaml
-BWD32_CTX = {**BWD32, "backward_context": True}  # configs/eth_ucy/bitrap_np_bwd32_ctx.yaml
+BWD48_CTX = {**BWD48, "backward_context": True}  # configs/eth_ucy/bitrap_np_bwd48_ctx.yaml
 
 #: (row label, model.variant, model.* overrides of the paper-width defaults) per inference row
 INFERENCE_MODELS = (("trap_np", "trap_np", {}), ("bitrap_np", "bitrap_np", {}), ("bitrap_gmm", "bitrap_gmm", {}),
                     ("bitrap_d", "bitrap_d", {}),
                     ("bitrap_np-h32", "bitrap_np", {"hidden": 32, "decoder_input": 32}),  # bitrap_np_small.yaml
-                    ("bitrap_np-bwd32", "bitrap_np", BWD32), ("bitrap_np-bwd32ctx", "bitrap_np", BWD32_CTX),
-                    ("bitrap_np-bwd48", "bitrap_np", BWD48),
+                    ("bitrap_np-bwd32", "bitrap_np", BWD32), ("bitrap_np-bwd48", "bitrap_np", BWD48),
+                    ("bitrap_np-bwd48ctx", "bitrap_np", BWD48_CTX),
                     ("bitrap_gmm-bwd32", "bitrap_gmm", BWD32))
 DEFAULT_OUT = Path("docs/benchmarks.md")
 NOTE_START, NOTE_END = "<!-- bitrap:bench:note:{} -->", "<!-- bitrap:bench:note:end -->"

@@ -3,10 +3,11 @@
 # The map runs once per agent, so many-sample latency stays that of bitrap_np_bwd32; the narrow
 # backward GRU is fed the agent context along the whole rollout instead of only through its first
 # state. Not in the paper; an attempt to win back the accuracy the narrow decoder costs at the same
-# latency (docs/results.md, "A narrow backward decoder").
+# latency (docs/results.md, "A narrow backward decoder"). Seed 0 (AMD EPYC): five-scene honest
+# average 0.275 / 0.508 m, against 0.277 / 0.513 without the context; the 48-wide version
+# (bitrap_np_bwd48_ctx.yaml) is the one that reaches 0.27 / 0.49.
 #   bitrap reproduce eth_ucy --model bitrap_np_bwd32_ctx --protocol honest
 # Only what differs from the dataclass defaults (bitrap/config.py) would need to be here; the
-# settings that define the paper's model are repeated for the reader.
 # settings that define the paper's model are repeated for the reader.
 data:
   source: eth_ucy
