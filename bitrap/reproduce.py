@@ -203,7 +203,7 @@ def table_markdown(model: str, protocol: str, rows: list[dict], command: str) ->
     strided = [f"{r['scene']} every {_ordinal(r['nll_stride'])} window ({r['nll_agents']} agents)"
                for r in rows if r.get("nll_stride", 1) > 1]
     if strided:
-        lines += ["", "\\* NLL on a regular subsample of the test windows: " + "; ".join(strided) + "."]
+        lines += ["", "\\* NLL on a regular subsample of the test windows: " + "; ".join(dict.fromkeys(strided)) + "."]
     return "\n".join(lines)
 
 
@@ -317,7 +317,7 @@ def box_table_markdown(benchmark: str, rows: list[dict]) -> str:
              "models (minimum of the window's averaged error), then the mean over windows. NLL: KDE-NLL of the "
              "4-d pixel box from 2000 samples per window, averaged over the 45 steps, clipped at -20."]
     if strided:
-        notes += ["", "\\* NLL on a regular subsample of the test windows: " + "; ".join(strided) + "."]
+        notes += ["", "\\* NLL on a regular subsample of the test windows: " + "; ".join(dict.fromkeys(strided)) + "."]
     return "\n".join(lines + notes)
 
 
