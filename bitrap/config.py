@@ -71,6 +71,10 @@ class ModelConfig:
     components: int = 25  # GMM only: categorical latent size (official: 25)
     bi_loss: bool = True  # GMM only: add the backward NLL (False = the paper's "without bi-loss" ablation)
     mi_weight: float = 1.0  # GMM only: weight of the batch mutual information subtracted from the loss
+    mi_on: str = "posterior"  # GMM only: whose batch mutual information: prior p(z|x) (the official code's
+    # mutual_inf_mc of p_z_x) or posterior q(z|x,y) (what our tables before 2026-12-14 used)
+    backward_cond: bool = False  # GMM only: add a linear map of [h, one-hot z] to the backward GRU's input
+    # at every step (the official code concatenates [h, z] to that input); computed once per component
     log_sigma_min: float = -7.0  # GMM only: floor of the goal and velocity log-sigmas, in model units
     # (-7: 9e-4 m or m/s on ETH-UCY; JAAD boxes in image fractions per second need a higher floor)
     output_unit: float = 1.0  # GMM only: the mixture lives in model units / output_unit, so that its
@@ -177,6 +181,9 @@ class Config:
              "ade | fde"),
             (self.optim.batch_size > 0, "optim.batch_size", self.optim.batch_size, "> 0"),
             (self.model.k_train > 0, "model.k_train", self.model.k_train, "> 0"),
+            (self.model.mi_on in ("prior", "posterior"), "model.mi_on", self.model.mi_on, "prior | posterior"),
+            (not self.model.backward_cond or self.model.variant == "bitrap_gmm", "model.backward_cond",
+             self.model.backward_cond, f"false for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (not self.model.backward_context or self.model.variant == "bitrap_np", "model.backward_context",
              self.model.backward_context, f"false for model.variant={self.model.variant!r} (bitrap_np only)"),
             (self.distill.samples > 0, "distill.samples", self.distill.samples, "> 0"),

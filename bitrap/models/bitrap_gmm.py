@@ -13,7 +13,8 @@ test draws C-valued z from the prior independently per agent, then a goal sample
 sample per step, and integrates. The forward rollout starts from h alone (once per agent); the backward rollout
 starts from [h, one-hot z], its inputs the reparameterised goal sample, then each step's sampled
 velocity. Loss: goal NLL + forward NLL + backward NLL (velocities
-integrated in reverse from the true goal) + KL weight * max(KL(q||p), floor) - mi_weight * MI.
+integrated in reverse from the true goal) + KL weight * max(KL(q||p), floor) - mi_weight * MI, MI the
+batch mutual information of the prior (``model.mi_on: prior``, the official code) or the posterior.
 The mixture lives in model units / ``model.output_unit`` (chosen so that velocities are O(1)); the
 sampled paths and :meth:`BiTraPGMM.mixture` come back in model units.
 """
@@ -56,6 +57,17 @@ def zclip(step: int | None, optim: OptimConfig) -> float:
     return optim.zclip_start + (optim.zclip_max - optim.zclip_start) * ramp
 
 
+def batch_mutual_information(log_w: Tensor) -> Tensor:
+    """I(z; x) over a batch of categoricals log_w (B, C): H(mean_b w) - mean_b H(w).
+
+    Subtracting it from the loss rewards distributions that are confident per agent and spread
+    over the components across the batch (the official code subtracts the prior's, weight 1).
+    """
+    w = log_w.exp()
+    w_bar = w.mean(0)
+    return -(w_bar * torch.log(w_bar.clamp(min=1e-12))).sum() + (w * log_w).sum(-1).mean()
+
+
 class BiTraPGMM(nn.Module):
     """BiTraP with a categorical latent and Gaussian-mixture outputs."""
 
@@ -80,7 +92,8 @@ class BiTraPGMM(nn.Module):
         self.decoder = BidirectionalDecoder(h, cfg.decoder_input, cfg.output_dim, horizon,
                                             cond_dim=h + c, out_params=self.params,
                                             backward_hidden=cfg.backward_hidden,
-                                            backward_input=cfg.backward_input)
+                                            backward_input=cfg.backward_input,
+                                            backward_cond=cfg.backward_cond)
         self.optim_defaults = OptimConfig()
         self.dt = 0.4  # seconds per step of the integrator; build_model sets it from the data
 
@@ -100,13 +113,14 @@ class BiTraPGMM(nn.Module):
         eye = torch.eye(c, device=h.device, dtype=h.dtype)[None].expand(b, c, c)
         return torch.cat([h[:, None].expand(b, c, -1), eye], dim=-1)
 
-    def _decode(self, init: Tensor, fwd_rows: Tensor, first: Tensor,
-                eps: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+    def _decode(self, init: Tensor, fwd_rows: Tensor, first: Tensor, eps: Tensor | None,
+                cond_ctx: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """Backward rollout with sampled (or mean, if eps is None) velocity feedback.
 
         init (R, H_bwd) the initial backward state per sample (``decoder.backward_init`` of
         [h, one-hot z]), fwd_rows (R, T, P) forward-decoder part of the step output,
-        first (R, D) the goal sample (residual), eps (R, T, D) or None.
+        first (R, D) the goal sample (residual), eps (R, T, D) or None, cond_ctx (R, I_bwd) or None
+        (``decoder.cond_context`` of [h, one-hot z], added to the input at every step).
         Returns velocity means (R, T, D), covariances (R, T, nb, 2, 2) and the fed-back velocities (R, T, D).
         """
         fed: list[Tensor] = []
@@ -118,7 +132,8 @@ class BiTraPGMM(nn.Module):
             fed.append(v)
             return params, v
 
-        params = torch.stack(self.decoder.roll_backward(init, first, emit), dim=1).float()  # (R, T, P)
+        context = None if cond_ctx is None else cond_ctx[:, None].expand(-1, self.horizon, -1)
+        params = torch.stack(self.decoder.roll_backward(init, first, emit, context), dim=1).float()  # (R, T, P)
         mu, cov = self._split(params)
         return mu, cov, torch.stack(fed[::-1], dim=1)
 
@@ -133,9 +148,10 @@ class BiTraPGMM(nn.Module):
         else:
             first, eps = goal_mu, None
         init = self.decoder.backward_init(cond.reshape(b * c, -1))
+        ctx = self.decoder.cond_context(cond.reshape(b * c, -1))
         fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, P): once per agent
         fwd_rows = fwd[:, None].expand(b, c, -1, -1).reshape(b * c, self.horizon, -1)
-        vel_mu, vel_cov, _ = self._decode(init, fwd_rows, first.reshape(b * c, self.d).to(h.dtype), eps)
+        vel_mu, vel_cov, _ = self._decode(init, fwd_rows, first.reshape(b * c, self.d).to(h.dtype), eps, ctx)
         vel_mu = vel_mu.view(b, c, self.horizon, self.d)
         vel_cov = vel_cov.view(b, c, self.horizon, -1, 2, 2)
         return Mixture(log_pi, goal_mu, goal_cov, vel_mu, vel_cov,
@@ -168,9 +184,11 @@ class BiTraPGMM(nn.Module):
         rows = torch.arange(b, device=dev)[:, None]
         goal = G.sample_blocks(goal_mu[rows, comp], goal_cov[rows, comp], eps_goal)  # (B, K, D)
         init = self.decoder.backward_init(cond_c)[rows, comp].reshape(b * k, -1)  # per component, then picked
+        ctx = self.decoder.cond_context(cond_c)
+        ctx = None if ctx is None else ctx[rows, comp].reshape(b * k, -1)
         _, _, vel = self._decode(init, fwd[:, None].expand(b, k, -1, -1).reshape(b * k, self.horizon, -1),
                                  goal.reshape(b * k, self.d).to(h.dtype),
-                                 eps_vel.reshape(b * k, self.horizon, self.d))
+                                 eps_vel.reshape(b * k, self.horizon, self.d), ctx)
         traj = self.dt * vel.view(b, k, self.horizon, self.d).cumsum(2)
         u = self.cfg.output_unit
         return Prediction(goal=u * goal, traj=u * traj)
@@ -226,10 +244,7 @@ class BiTraPGMM(nn.Module):
             total = total + out["bwd_nll"]
         q = log_q.exp()
         kl = (q * (log_q - log_p)).sum(-1).mean().clamp(min=optim.kl_floor)
-        # Batch mutual information I(z; x) = H(mean_b q) - mean_b H(q): subtracting it favours
-        # agents of the batch spreading over the components (official code, weight 1).
-        q_bar = q.mean(0)
-        mi = -(q_bar * torch.log(q_bar.clamp(min=1e-12))).sum() + (q * log_q).sum(-1).mean()
+        mi = batch_mutual_information(log_p if self.cfg.mi_on == "prior" else log_q)
         kl_w = kl_weight(step, optim)
         out.update(kl=kl, mi=mi, kl_weight=torch.tensor(kl_w))
         out["loss"] = total + kl_w * kl - self.cfg.mi_weight * mi

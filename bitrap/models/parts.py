@@ -152,11 +152,15 @@ class BidirectionalDecoder(nn.Module):
     to the backward GRU's input (the map runs once per agent, the sum once per sample), so a narrow
     backward GRU is fed the wide agent context along the rollout, not only through its first state;
     off in the paper's model.
+    ``backward_cond`` (GMM) adds a linear map of the conditioning state ([h, one-hot z]) to the
+    backward GRU's input at every step (``cond_context``, once per component), as the official GMM
+    feeds [h, z] to that input at every step.
     """
 
     def __init__(self, hidden: int, input_size: int, output_dim: int, horizon: int, backward: bool = True,
                  cond_dim: int | None = None, out_params: int | None = None, backward_hidden: int | None = None,
-                 backward_input: int | None = None, goal_skip: bool = False, backward_context: bool = False):
+                 backward_input: int | None = None, goal_skip: bool = False, backward_context: bool = False,
+                 backward_cond: bool = False):
         super().__init__()
         self.horizon, self.backward = horizon, backward
         cond_dim = cond_dim or hidden
@@ -174,6 +178,7 @@ class BidirectionalDecoder(nn.Module):
             self.out_fwd = nn.Linear(hidden, out_params, bias=False)
             self.goal_skip = None  # (T, D) when on: way-point t gets goal_skip[t] * goal
             self.bwd_context = nn.Linear(hidden, bwd_input, bias=False) if backward_context else None
+            self.bwd_cond = nn.Linear(cond_dim, bwd_input, bias=False) if backward_cond else None
             if goal_skip:
                 line = torch.arange(1, horizon + 1, dtype=torch.float32) / horizon
                 self.goal_skip = nn.Parameter(line[:, None].repeat(1, output_dim))
@@ -198,14 +203,19 @@ class BidirectionalDecoder(nn.Module):
         """
         return F.relu(self.bwd_init(cond))
 
+    def cond_context(self, cond: Tensor) -> Tensor | None:
+        """The per-step backward input term from the conditioning state: (..., C) -> (..., I_bwd),
+        or None when ``backward_cond`` is off."""
+        return None if self.bwd_cond is None else self.bwd_cond(cond)
+
     def roll_backward(self, init: Tensor, first: Tensor, emit, context: Tensor | None = None) -> list[Tensor]:
         """Backward rollout from the initial state ``init`` (R, H_bwd) (see :meth:`backward_init`)
         with first input ``first`` (R, 2), steps T..1.
 
         ``emit(t, state) -> (output, feedback)`` turns the state at step t into that step's output
         and the 2-d value fed to the next (earlier) step. ``context`` (B, T, I_bwd), with R = B x K
-        rows ordered agent-major, is added to every row's input at step t. Returns the outputs in
-        time order 1..T.
+        rows ordered agent-major, is added to every row's input at step t (K = 1: one context row per
+        rollout row). Returns the outputs in time order 1..T.
         """
         def step_input(value: Tensor, t: int) -> Tensor:
             e = self.bwd_input(value)

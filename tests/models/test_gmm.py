@@ -187,3 +187,69 @@ def test_output_unit_rescales_the_mixture_and_nothing_else():
     torch.testing.assert_close(mu.pos_cov, 1e-4 * m1.pos_cov)
     with pytest.raises(ValueError, match="output_unit"):
         small_gmm(output_unit=0.0)
+
+
+def test_batch_mutual_information_known_answers():
+    """Same one-hot for every agent: 0; one distinct one-hot per component: log C; uniform: 0."""
+    from bitrap.models.bitrap_gmm import batch_mutual_information
+
+    c = 5
+    hot = torch.full((c, c), -1e4).fill_diagonal_(0.0).log_softmax(-1)
+    assert batch_mutual_information(hot).item() == pytest.approx(math.log(c), abs=1e-5)
+    assert batch_mutual_information(hot[:1].expand(7, c)).item() == pytest.approx(0.0, abs=1e-5)
+    assert batch_mutual_information(torch.zeros(7, c).log_softmax(-1)).item() == pytest.approx(0.0, abs=1e-6)
+    logits = torch.randn(9, c, generator=torch.Generator().manual_seed(0))
+    d = torch.distributions.Categorical(logits=logits)
+    want = torch.distributions.Categorical(probs=d.probs.mean(0)).entropy() - d.entropy().mean()
+    torch.testing.assert_close(batch_mutual_information(logits.log_softmax(-1)), want)
+
+
+@pytest.mark.parametrize("mi_on, moved, still", [("prior", "prior", "posterior"), ("posterior", "posterior", "prior")])
+def test_mi_on_picks_the_distribution_whose_information_is_rewarded(mi_on, moved, still):
+    cfg, model = small_gmm(mi_on=mi_on)
+    out = model.loss(batch(), 2000, cfg.optim)
+    out["mi"].backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in getattr(model, moved).parameters())
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in getattr(model, still).parameters())
+
+
+def test_backward_cond_sampled_mean_path_equals_the_mixture_and_learns():
+    """With zero goal and velocity noise, the sample of component j is the mixture's mean path of j
+    (so the per-component input term is picked per sample); zeroing the term gives the model
+    without it; gradients reach it."""
+    cfg, model = small_gmm(backward_cond=True)
+    _, plain = small_gmm()
+    model.eval()
+    bt = batch(3)
+    with torch.no_grad():
+        model.decoder.bwd_cond.weight.normal_(0, 0.5)
+        m = model.mixture(bt.x, bt.obs_len)
+        cdf = m.log_pi.exp().cumsum(-1)
+        for j in range(4):
+            lo = torch.zeros(3) if j == 0 else cdf[:, j - 1]
+            u = ((lo + cdf[:, j]) / 2)[:, None]  # inside component j's CDF interval
+            pred = model(bt.x, bt.obs_len, noise=(u, torch.zeros(3, 1, 2), torch.zeros(3, 1, 12, 2)))
+            torch.testing.assert_close(pred.traj[:, 0], m.pos_mu[:, j], atol=1e-5, rtol=1e-4)
+        noise = (torch.rand(3, 6), torch.randn(3, 6, 2), torch.randn(3, 6, 12, 2))
+        with_term = model(bt.x, bt.obs_len, noise=noise).traj
+        plain.load_state_dict({k: v for k, v in model.state_dict().items() if "bwd_cond" not in k})
+        plain.eval()
+        model.decoder.bwd_cond.weight.zero_()
+        torch.testing.assert_close(model(bt.x, bt.obs_len, noise=noise).traj, plain(bt.x, bt.obs_len, noise=noise).traj)
+        assert not torch.allclose(with_term, plain(bt.x, bt.obs_len, noise=noise).traj)
+    model.train()
+    model.decoder.bwd_cond.weight.data.normal_(0, 0.5)
+    model.loss(batch(), 2000, cfg.optim)["loss"].backward()
+    assert model.decoder.bwd_cond.weight.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("key, value", [("backward_cond", True), ("mi_on", "both")])
+def test_gmm_only_keys_are_checked(key, value):
+    from bitrap.config import ConfigError
+
+    cfg = Config()
+    setattr(cfg.model, key, value)
+    if key == "backward_cond":
+        cfg.model.variant = "bitrap_np"
+    with pytest.raises(ConfigError, match=f"model.{key}"):
+        cfg.validate()
