@@ -59,6 +59,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--precision", choices=["fp32", "bf16"], help="sampling precision (default: the run's)")
     e.add_argument("--data-root")
     e.add_argument("--device", default="auto")
+    e.add_argument("--no-progress", action="store_true")
 
     r = add("reproduce", "train and evaluate a paper setting on every scene, write docs/results.md")
     r.add_argument("benchmark", choices=["eth_ucy", "jaad", "pie"])
@@ -195,7 +196,7 @@ def _eval(a) -> int:
 
     rep = evaluate_run(a.run_dir, a.split, a.samples, a.seed, a.checkpoint, a.device, a.data_root,
                        a.report, a.save_samples, nll=a.nll, nll_samples=a.nll_samples,
-                       nll_max_agents=a.nll_max_agents, precision=a.precision)
+                       nll_max_agents=a.nll_max_agents, precision=a.precision, progress=not a.no_progress)
     cv = rep["constant_velocity"]
     print(f"{a.split}: {rep['n_agents']} agents, best-of-{rep['samples']} ADE {rep['ade']:.4f} FDE {rep['fde']:.4f} "
           f"(constant velocity {cv['ade']:.4f}/{cv['fde']:.4f})")

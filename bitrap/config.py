@@ -73,6 +73,8 @@ class ModelConfig:
     mi_weight: float = 1.0  # GMM only: weight of the batch mutual information subtracted from the loss
     mi_on: str = "posterior"  # GMM only: whose batch mutual information: prior p(z|x) (the official code's
     # mutual_inf_mc of p_z_x) or posterior q(z|x,y) (what our tables before 2026-12-14 used)
+    forward_z: bool = False  # GMM only: start the forward decoder from [h, one-hot z] as the official code
+    # (DEC_WITH_Z), so it runs once per component; False: from h alone, once per agent
     backward_cond: bool = False  # GMM only: add a linear map of [h, one-hot z] to the backward GRU's input
     # at every step (the official code concatenates [h, z] to that input); computed once per component
     log_sigma_min: float = -7.0  # GMM only: floor of the goal and velocity log-sigmas, in model units
@@ -182,6 +184,8 @@ class Config:
             (self.optim.batch_size > 0, "optim.batch_size", self.optim.batch_size, "> 0"),
             (self.model.k_train > 0, "model.k_train", self.model.k_train, "> 0"),
             (self.model.mi_on in ("prior", "posterior"), "model.mi_on", self.model.mi_on, "prior | posterior"),
+            (not self.model.forward_z or self.model.variant == "bitrap_gmm", "model.forward_z",
+             self.model.forward_z, f"false for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (not self.model.backward_cond or self.model.variant == "bitrap_gmm", "model.backward_cond",
              self.model.backward_cond, f"false for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (not self.model.backward_context or self.model.variant == "bitrap_np", "model.backward_context",

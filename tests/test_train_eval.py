@@ -71,6 +71,9 @@ def test_cli_train_eval(tmp_path, tiny_overrides, capsys):
     assert load_config(run / "config.yaml").optim.epochs == 1
     assert main(["eval", str(run), "--samples", "4", "--report", str(tmp_path / "r.json")]) == 0
     assert "best-of-4 ADE" in capsys.readouterr().out
+    assert main(["eval", str(run), "--samples", "4", "--no-progress"]) == 0
+    captured = capsys.readouterr()
+    assert "best-of-4 ADE" in captured.out and "sampling" not in captured.err  # no tqdm bar
     assert main(["train", "configs/eth_ucy/bitrap_np.yaml", "--out", str(tmp_path / "x"),
                  "--set", "optim.lr=fast"]) == 2
     assert "optim.lr='fast': expected float" in capsys.readouterr().err

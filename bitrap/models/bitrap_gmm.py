@@ -10,7 +10,8 @@ Yao et al., RA-L 2021, Sec. III-C; protocol facts in ../shared/PROTOCOLS.md "BiT
 
 Training enumerates every component (all modes get gradients) with mixture weights q(z|h, y);
 test draws C-valued z from the prior independently per agent, then a goal sample and a velocity
-sample per step, and integrates. The forward rollout starts from h alone (once per agent); the backward rollout
+sample per step, and integrates. The forward rollout starts from h alone (once per agent; with
+``model.forward_z`` from [h, one-hot z], once per component, as the official code); the backward rollout
 starts from [h, one-hot z], its inputs the reparameterised goal sample, then each step's sampled
 velocity. Loss: goal NLL + forward NLL + backward NLL (velocities
 integrated in reverse from the true goal) + KL weight * max(KL(q||p), floor) - mi_weight * MI, MI the
@@ -93,7 +94,8 @@ class BiTraPGMM(nn.Module):
                                             cond_dim=h + c, out_params=self.params,
                                             backward_hidden=cfg.backward_hidden,
                                             backward_input=cfg.backward_input,
-                                            backward_cond=cfg.backward_cond)
+                                            backward_cond=cfg.backward_cond,
+                                            forward_cond=c if cfg.forward_z else 0)
         self.optim_defaults = OptimConfig()
         self.dt = 0.4  # seconds per step of the integrator; build_model sets it from the data
 
@@ -112,6 +114,17 @@ class BiTraPGMM(nn.Module):
         b, c = h.shape[0], self.cfg.components
         eye = torch.eye(c, device=h.device, dtype=h.dtype)[None].expand(b, c, c)
         return torch.cat([h[:, None].expand(b, c, -1), eye], dim=-1)
+
+    def _forward_rows(self, h: Tensor) -> Tensor:
+        """Forward-decoder part of every step's output per component: (B, C, T, P). From h alone
+        (one rollout per agent, broadcast over components) or, with ``model.forward_z``, from h and
+        each one-hot component (one rollout per component)."""
+        b, c = h.shape[0], self.cfg.components
+        if self.decoder.fwd_cond is None:
+            return self.decoder.out_fwd(self.decoder.roll_forward(h))[:, None].expand(b, c, -1, -1)
+        eye = torch.eye(c, device=h.device, dtype=h.dtype)[None].expand(b, c, c).reshape(b * c, c)
+        h_rows = h[:, None].expand(b, c, -1).reshape(b * c, -1)
+        return self.decoder.out_fwd(self.decoder.roll_forward(h_rows, eye)).view(b, c, self.horizon, -1)
 
     def _decode(self, init: Tensor, fwd_rows: Tensor, first: Tensor, eps: Tensor | None,
                 cond_ctx: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
@@ -149,8 +162,7 @@ class BiTraPGMM(nn.Module):
             first, eps = goal_mu, None
         init = self.decoder.backward_init(cond.reshape(b * c, -1))
         ctx = self.decoder.cond_context(cond.reshape(b * c, -1))
-        fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, P): once per agent
-        fwd_rows = fwd[:, None].expand(b, c, -1, -1).reshape(b * c, self.horizon, -1)
+        fwd_rows = self._forward_rows(h).reshape(b * c, self.horizon, -1)
         vel_mu, vel_cov, _ = self._decode(init, fwd_rows, first.reshape(b * c, self.d).to(h.dtype), eps, ctx)
         vel_mu = vel_mu.view(b, c, self.horizon, self.d)
         vel_cov = vel_cov.view(b, c, self.horizon, -1, 2, 2)
@@ -180,13 +192,13 @@ class BiTraPGMM(nn.Module):
         comp = (u[..., None] > cdf[:, None, :]).sum(-1).clamp(max=self.cfg.components - 1)  # (B, K)
         cond_c = self._cond(h)  # (B, C, H + C)
         goal_mu, goal_cov = self._split(self.goal_head(cond_c).float())
-        fwd = self.decoder.out_fwd(self.decoder.roll_forward(h))  # (B, T, P): once per agent
+        fwd = self._forward_rows(h)  # (B, C, T, P)
         rows = torch.arange(b, device=dev)[:, None]
         goal = G.sample_blocks(goal_mu[rows, comp], goal_cov[rows, comp], eps_goal)  # (B, K, D)
         init = self.decoder.backward_init(cond_c)[rows, comp].reshape(b * k, -1)  # per component, then picked
         ctx = self.decoder.cond_context(cond_c)
         ctx = None if ctx is None else ctx[rows, comp].reshape(b * k, -1)
-        _, _, vel = self._decode(init, fwd[:, None].expand(b, k, -1, -1).reshape(b * k, self.horizon, -1),
+        _, _, vel = self._decode(init, fwd[rows, comp].reshape(b * k, self.horizon, -1),
                                  goal.reshape(b * k, self.d).to(h.dtype),
                                  eps_vel.reshape(b * k, self.horizon, self.d), ctx)
         traj = self.dt * vel.view(b, k, self.horizon, self.d).cumsum(2)

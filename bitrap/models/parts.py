@@ -155,12 +155,15 @@ class BidirectionalDecoder(nn.Module):
     ``backward_cond`` (GMM) adds a linear map of the conditioning state ([h, one-hot z]) to the
     backward GRU's input at every step (``cond_context``, once per component), as the official GMM
     feeds [h, z] to that input at every step.
+    ``forward_cond`` (GMM: the number of components) lets :meth:`roll_forward` start from the
+    agent state and a one-hot component, as the official GMM's forward decoder starts from [h, z];
+    the forward rollout then runs once per component rather than once per agent.
     """
 
     def __init__(self, hidden: int, input_size: int, output_dim: int, horizon: int, backward: bool = True,
                  cond_dim: int | None = None, out_params: int | None = None, backward_hidden: int | None = None,
                  backward_input: int | None = None, goal_skip: bool = False, backward_context: bool = False,
-                 backward_cond: bool = False):
+                 backward_cond: bool = False, forward_cond: int = 0):
         super().__init__()
         self.horizon, self.backward = horizon, backward
         cond_dim = cond_dim or hidden
@@ -168,6 +171,7 @@ class BidirectionalDecoder(nn.Module):
         bwd_hidden = backward_hidden or hidden
         bwd_input = backward_input or input_size
         self.fwd_init = nn.Linear(hidden, hidden)
+        self.fwd_cond = nn.Linear(forward_cond, hidden, bias=False) if forward_cond else None
         self.fwd_input = nn.Linear(hidden, input_size)
         self.fwd_cell = nn.GRUCell(input_size, hidden)
         if backward:
@@ -186,9 +190,15 @@ class BidirectionalDecoder(nn.Module):
             self.goal_input = nn.Linear(output_dim, input_size)
             self.out_fwd = nn.Linear(hidden, out_params)
 
-    def roll_forward(self, h: Tensor) -> Tensor:
-        """Forward rollout from the agent state h (R, H): hidden states (R, T, H) for steps 1..T."""
-        fh = F.relu(self.fwd_init(h))
+    def roll_forward(self, h: Tensor, cond: Tensor | None = None) -> Tensor:
+        """Forward rollout from the agent state h (R, H): hidden states (R, T, H) for steps 1..T.
+
+        ``cond`` (R, forward_cond), e.g. the GMM's one-hot component, also sets the first state.
+        """
+        pre = self.fwd_init(h)
+        if cond is not None:
+            pre = pre + self.fwd_cond(cond)
+        fh = F.relu(pre)
         states = []
         for _ in range(self.horizon):
             fh = self.fwd_cell(F.relu(self.fwd_input(fh)), fh)

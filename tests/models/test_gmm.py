@@ -213,16 +213,18 @@ def test_mi_on_picks_the_distribution_whose_information_is_rewarded(mi_on, moved
     assert all(p.grad is None or p.grad.abs().sum() == 0 for p in getattr(model, still).parameters())
 
 
-def test_backward_cond_sampled_mean_path_equals_the_mixture_and_learns():
+@pytest.mark.parametrize("key, layer", [("backward_cond", "bwd_cond"), ("forward_z", "fwd_cond")])
+def test_component_conditioning_sampled_mean_path_equals_the_mixture_and_learns(key, layer):
     """With zero goal and velocity noise, the sample of component j is the mixture's mean path of j
-    (so the per-component input term is picked per sample); zeroing the term gives the model
-    without it; gradients reach it."""
-    cfg, model = small_gmm(backward_cond=True)
+    (so the per-component term is picked per sample); zeroing the term gives the model without it;
+    gradients reach it."""
+    cfg, model = small_gmm(**{key: True})
     _, plain = small_gmm()
     model.eval()
     bt = batch(3)
+    weight = getattr(model.decoder, layer).weight
     with torch.no_grad():
-        model.decoder.bwd_cond.weight.normal_(0, 0.5)
+        weight.normal_(0, 0.5)
         m = model.mixture(bt.x, bt.obs_len)
         cdf = m.log_pi.exp().cumsum(-1)
         for j in range(4):
@@ -232,24 +234,24 @@ def test_backward_cond_sampled_mean_path_equals_the_mixture_and_learns():
             torch.testing.assert_close(pred.traj[:, 0], m.pos_mu[:, j], atol=1e-5, rtol=1e-4)
         noise = (torch.rand(3, 6), torch.randn(3, 6, 2), torch.randn(3, 6, 12, 2))
         with_term = model(bt.x, bt.obs_len, noise=noise).traj
-        plain.load_state_dict({k: v for k, v in model.state_dict().items() if "bwd_cond" not in k})
+        plain.load_state_dict({k: v for k, v in model.state_dict().items() if layer not in k})
         plain.eval()
-        model.decoder.bwd_cond.weight.zero_()
+        weight.zero_()
         torch.testing.assert_close(model(bt.x, bt.obs_len, noise=noise).traj, plain(bt.x, bt.obs_len, noise=noise).traj)
         assert not torch.allclose(with_term, plain(bt.x, bt.obs_len, noise=noise).traj)
     model.train()
-    model.decoder.bwd_cond.weight.data.normal_(0, 0.5)
+    weight.data.normal_(0, 0.5)
     model.loss(batch(), 2000, cfg.optim)["loss"].backward()
-    assert model.decoder.bwd_cond.weight.grad.abs().sum() > 0
+    assert weight.grad.abs().sum() > 0
 
 
-@pytest.mark.parametrize("key, value", [("backward_cond", True), ("mi_on", "both")])
+@pytest.mark.parametrize("key, value", [("backward_cond", True), ("forward_z", True), ("mi_on", "both")])
 def test_gmm_only_keys_are_checked(key, value):
     from bitrap.config import ConfigError
 
     cfg = Config()
     setattr(cfg.model, key, value)
-    if key == "backward_cond":
+    if key != "mi_on":
         cfg.model.variant = "bitrap_np"
     with pytest.raises(ConfigError, match=f"model.{key}"):
         cfg.validate()
