@@ -73,6 +73,9 @@ class ModelConfig:
     mi_weight: float = 1.0  # GMM only: weight of the batch mutual information subtracted from the loss
     mi_on: str = "posterior"  # GMM only: whose batch mutual information: prior p(z|x) (the official code's
     # mutual_inf_mc of p_z_x) or posterior q(z|x,y) (what our tables before 2026-12-14 used)
+    gmm_sample: str = "feedback"  # GMM only, sampling: each step's velocity is the draw fed back to the
+    # backward GRU (feedback; the tables before 2026-12-14) or a fresh draw from that step's Gaussian
+    # (fresh; the official code's test-time rsample); the configs/*/bitrap_gmm*.yaml set fresh
     forward_z: bool = False  # GMM only: start the forward decoder from [h, one-hot z] as the official code
     # (DEC_WITH_Z), so it runs once per component; False: from h alone, once per agent
     backward_cond: bool = False  # GMM only: add a linear map of [h, one-hot z] to the backward GRU's input
@@ -183,6 +186,8 @@ class Config:
              "ade | fde"),
             (self.optim.batch_size > 0, "optim.batch_size", self.optim.batch_size, "> 0"),
             (self.model.k_train > 0, "model.k_train", self.model.k_train, "> 0"),
+            (self.model.gmm_sample in ("feedback", "fresh"), "model.gmm_sample", self.model.gmm_sample,
+             "feedback | fresh"),
             (self.model.mi_on in ("prior", "posterior"), "model.mi_on", self.model.mi_on, "prior | posterior"),
             (not self.model.forward_z or self.model.variant == "bitrap_gmm", "model.forward_z",
              self.model.forward_z, f"false for model.variant={self.model.variant!r} (bitrap_gmm only)"),

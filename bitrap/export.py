@@ -3,7 +3,8 @@
 Inputs: ``x`` (B, T_obs, 6) normalised features of full histories (see
 :func:`bitrap.data.features.normalised_inputs`), then the noise:
 BiTraP-NP / TraP-NP ``noise`` (B, K, Z) standard normal; BiTraP-GMM ``u`` (B, K) uniform [0, 1),
-``eps_goal`` (B, K, D), ``eps_vel`` (B, K, T, D) standard normal; BiTraP-D none.
+``eps_goal`` (B, K, D), ``eps_vel`` (B, K, T, D) standard normal (with ``model.gmm_sample: fresh``
+also ``eps_out`` (B, K, T, D)); BiTraP-D none.
 Outputs: ``goal`` (B, K, 2) and ``traj`` (B, K, T, 2), residuals from the last observed position.
 B and K are dynamic axes.
 """
@@ -44,9 +45,13 @@ def example_inputs(model: nn.Module, batch: int = 2, samples: int = 5, t_obs: in
     if isinstance(model, BiTraPGMM):
         t = model.horizon
         d = model.d
-        return ["x", "u", "eps_goal", "eps_vel"], (x, torch.rand(batch, samples, generator=g),
-                                                   torch.randn(batch, samples, d, generator=g),
-                                                   torch.randn(batch, samples, t, d, generator=g))
+        names = ["x", "u", "eps_goal", "eps_vel"]
+        inputs = (x, torch.rand(batch, samples, generator=g), torch.randn(batch, samples, d, generator=g),
+                  torch.randn(batch, samples, t, d, generator=g))
+        if model.cfg.gmm_sample == "fresh":
+            names.append("eps_out")
+            inputs += (torch.randn(batch, samples, t, d, generator=g),)
+        return names, inputs
     if model.stochastic:
         return ["x", "noise"], (x, torch.randn(batch, samples, model.latent_dim, generator=g))
     return ["x"], (x,)

@@ -11,11 +11,12 @@ from bitrap.train import fit
 ort = pytest.importorskip("onnxruntime", reason="onnxruntime is in the test extras: pip install -e '.[test]'")
 
 
-@pytest.mark.parametrize("variant", ["bitrap_np", "bitrap_gmm", "bitrap_d"])
+@pytest.mark.parametrize("variant", ["bitrap_np", "bitrap_gmm", "bitrap_gmm-fresh", "bitrap_d"])
 def test_onnx_runtime_matches_pytorch(tmp_path, tiny_overrides, variant):
     run = tmp_path / variant
-    fit(load_config(None, [*tiny_overrides, f"model.variant={variant}", "model.components=3", "optim.epochs=1"]),
-        run, progress=False)
+    extra = ["model.gmm_sample=fresh"] if variant.endswith("-fresh") else []
+    fit(load_config(None, [*tiny_overrides, f"model.variant={variant.removesuffix('-fresh')}",
+                           "model.components=3", "optim.epochs=1", *extra]), run, progress=False)
     onnx_path = tmp_path / "m.onnx"
     assert main(["export", str(run), "--onnx", str(onnx_path)]) == 0
     model, _, _ = load_model(run)

@@ -10,7 +10,9 @@ Yao et al., RA-L 2021, Sec. III-C; protocol facts in ../shared/PROTOCOLS.md "BiT
 
 Training enumerates every component (all modes get gradients) with mixture weights q(z|h, y);
 test draws C-valued z from the prior independently per agent, then a goal sample and a velocity
-sample per step, and integrates. The forward rollout starts from h alone (once per agent; with
+sample per step, and integrates. The velocity integrated is the sample fed back to the backward GRU
+(``model.gmm_sample: feedback``) or, as the official code, a fresh draw from that step's Gaussian
+(``fresh``). The forward rollout starts from h alone (once per agent; with
 ``model.forward_z`` from [h, one-hot z], once per component, as the official code); the backward rollout
 starts from [h, one-hot z], its inputs the reparameterised goal sample, then each step's sampled
 velocity. Loss: goal NLL + forward NLL + backward NLL (velocities
@@ -177,15 +179,22 @@ class BiTraPGMM(nn.Module):
                 samples: int = 20, generator: torch.Generator | None = None) -> Prediction:
         """Sample futures per agent: z from the prior (independently per agent), then a goal and
         per-step velocities, integrated. ``noise`` = (u (B, K) uniform in [0, 1) for the component
-        by inverse CDF, goal eps (B, K, D), velocity eps (B, K, T, D)) standard normal; drawn here
-        from ``generator`` (CPU) when None."""
+        by inverse CDF, goal eps (B, K, D), velocity eps (B, K, T, D) of the draws fed back to the
+        backward GRU[, output eps (B, K, T, D) of the fresh draws of ``model.gmm_sample: fresh``])
+        standard normal; drawn here from ``generator`` (CPU) when None."""
         h = self.encoder(x, obs_len)
         b, dev = h.shape[0], h.device
+        fresh = self.cfg.gmm_sample == "fresh"
         if noise is None:
             k = samples
             noise = (uniform_noise(b, k, generator=generator), normal_noise(b, k, self.d, generator=generator),
                      normal_noise(b, k, self.horizon, self.d, generator=generator))
-        u, eps_goal, eps_vel = (n.to(dev) for n in noise)
+            if fresh:
+                noise += (normal_noise(b, k, self.horizon, self.d, generator=generator),)
+        if len(noise) != 3 + fresh:
+            raise ValueError(f"noise: {len(noise)} tensors given, model.gmm_sample={self.cfg.gmm_sample!r} "
+                             f"takes {3 + fresh} (u, eps_goal, eps_vel{', eps_out' if fresh else ''})")
+        u, eps_goal, eps_vel, *eps_out = (n.to(dev) for n in noise)
         k = u.shape[1]
         log_pi = self._log_pi(self.prior(h), zclip(None, self.optim_defaults))  # (B, C)
         cdf = log_pi.exp().cumsum(-1)  # (B, C)
@@ -198,9 +207,11 @@ class BiTraPGMM(nn.Module):
         init = self.decoder.backward_init(cond_c)[rows, comp].reshape(b * k, -1)  # per component, then picked
         ctx = self.decoder.cond_context(cond_c)
         ctx = None if ctx is None else ctx[rows, comp].reshape(b * k, -1)
-        _, _, vel = self._decode(init, fwd[rows, comp].reshape(b * k, self.horizon, -1),
-                                 goal.reshape(b * k, self.d).to(h.dtype),
-                                 eps_vel.reshape(b * k, self.horizon, self.d), ctx)
+        mu, cov, vel = self._decode(init, fwd[rows, comp].reshape(b * k, self.horizon, -1),
+                                    goal.reshape(b * k, self.d).to(h.dtype),
+                                    eps_vel.reshape(b * k, self.horizon, self.d), ctx)
+        if fresh:  # a new draw around each step's mean, independent of the one fed back
+            vel = G.sample_blocks(mu, cov, eps_out[0].reshape(b * k, self.horizon, self.d))
         traj = self.dt * vel.view(b, k, self.horizon, self.d).cumsum(2)
         u = self.cfg.output_unit
         return Prediction(goal=u * goal, traj=u * traj)

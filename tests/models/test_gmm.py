@@ -255,3 +255,27 @@ def test_gmm_only_keys_are_checked(key, value):
         cfg.model.variant = "bitrap_np"
     with pytest.raises(ConfigError, match=f"model.{key}"):
         cfg.validate()
+
+
+def test_fresh_sampling_redraws_around_the_fed_back_means():
+    """gmm_sample=fresh: with zero output noise the path is the integrated means of the steps
+    (conditioned on the fed-back draws); the fed-back path itself is what 'feedback' returns; and
+    the noise tuple must carry the fourth tensor."""
+    _, fresh = small_gmm(gmm_sample="fresh")
+    _, feedback = small_gmm()
+    feedback.load_state_dict(fresh.state_dict())
+    fresh.eval(), feedback.eval()
+    bt = batch(3)
+    u, eg, ev = torch.rand(3, 5), torch.randn(3, 5, 2), torch.randn(3, 5, 12, 2)
+    with torch.no_grad():
+        fed = feedback(bt.x, bt.obs_len, noise=(u, eg, ev)).traj
+        mean_path = fresh(bt.x, bt.obs_len, noise=(u, eg, ev, torch.zeros(3, 5, 12, 2))).traj
+        redrawn = fresh(bt.x, bt.obs_len, noise=(u, eg, ev, torch.randn(3, 5, 12, 2))).traj
+        # the fed-back draw is mean + L eps, so 'feedback' minus the mean path is the integrated L eps
+        same_noise = fresh(bt.x, bt.obs_len, noise=(u, eg, ev, ev)).traj
+        pred = fresh(bt.x, bt.obs_len, samples=4, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(same_noise, fed)
+    assert not torch.allclose(mean_path, fed) and not torch.allclose(redrawn, fed)
+    assert pred.traj.shape == (3, 4, 12, 2)
+    with pytest.raises(ValueError, match="takes 4"):
+        fresh(bt.x, bt.obs_len, noise=(u, eg, ev))
