@@ -14,7 +14,8 @@ model:
   variant: bitrap_gmm
   components: 25          # categorical latent (official: 25)
   bi_loss: false          # forward NLL only
-  mi_weight: 1.0          # batch mutual information subtracted, as the official code
+  mi_weight: 1.0          # batch mutual information of the posterior subtracted (official: the prior's;
+                          # a tie on univ validation, docs/results.md "Closing the legacy GMM gap")
   hidden: 256
   mlp: [128, 64]
   future_hidden: 32
