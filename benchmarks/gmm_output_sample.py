@@ -7,9 +7,11 @@ into the integrated path is a choice (``model.gmm_sample``):
 - ``fresh``: a new draw from each step's Gaussian, independent of the one fed back (the official
   code's test-time ``rsample`` of the per-step distributions).
 
-Training is unaffected (it enumerates the components with their Gaussians), so this re-scores saved
-runs: best-of-20 ADE / FDE on the validation split first, then on test, seed 0 sampling. Each run's
-checkpoint was chosen on validation ADE with ``feedback`` sampling.
+The loss does not depend on it (training enumerates the components with their Gaussians), so this
+re-scores saved runs: best-of-20 ADE / FDE on the validation split first, then on test, seed 0
+sampling. Each run's checkpoint was chosen on validation ADE with ``feedback`` sampling. Both
+readings start from one seeded generator, but ``fresh`` takes a fourth noise tensor per batch, so
+the two are paired on the first batch only; later batches also draw other components.
 
     BITRAP_DATA=../shared/data python benchmarks/gmm_output_sample.py RUN_DIR ... > benchmarks/gmm_output_sample.txt
 """

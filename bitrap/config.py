@@ -72,10 +72,10 @@ class ModelConfig:
     bi_loss: bool = True  # GMM only: add the backward NLL (False = the paper's "without bi-loss" ablation)
     mi_weight: float = 1.0  # GMM only: weight of the batch mutual information subtracted from the loss
     mi_on: str = "posterior"  # GMM only: whose batch mutual information: prior p(z|x) (the official code's
-    # mutual_inf_mc of p_z_x) or posterior q(z|x,y) (what our tables before 2026-12-14 used)
+    # mutual_inf_mc of p_z_x) or posterior q(z|x,y) (ours; every config and table uses it)
     gmm_sample: str = "feedback"  # GMM only, sampling: each step's velocity is the draw fed back to the
-    # backward GRU (feedback; the tables before 2026-12-14) or a fresh draw from that step's Gaussian
-    # (fresh; the official code's test-time rsample); the configs/*/bitrap_gmm*.yaml set fresh
+    # backward GRU (feedback; bitrap_gmm.yaml and the tables made with it) or a fresh draw from that
+    # step's Gaussian (fresh; the official code's test-time rsample; configs/eth_ucy/bitrap_gmm_zdec.yaml)
     forward_z: bool = False  # GMM only: start the forward decoder from [h, one-hot z] as the official code
     # (DEC_WITH_Z), so it runs once per component; False: from h alone, once per agent
     backward_cond: bool = False  # GMM only: add a linear map of [h, one-hot z] to the backward GRU's input

@@ -37,9 +37,11 @@ PAPER_NLL = {
     "bitrap_np": {"eth": (3.80, 3.79), "hotel": (-0.41, 1.26), "univ": (-0.84, 2.15), "zara1": (-0.81, 1.85),
                   "zara2": (-1.89, 1.31)},
 }
+PAPER_NLL["bitrap_gmm_zdec"] = PAPER_NLL["bitrap_gmm"]  # the same model, closer to the official code
 REFERENCES = {("bitrap_np", "legacy"): ("paper", PAPER_NP),
               ("bitrap_np", "honest"): ("official code, leak fixed", OFFICIAL_FIXED_NP),
               ("bitrap_gmm", "legacy"): ("paper", PAPER_GMM),
+              ("bitrap_gmm_zdec", "legacy"): ("paper", PAPER_GMM),
               ("bitrap_np_separate", "legacy"): ("paper", PAPER_NP),
               ("bitrap_np_separate", "honest"): ("official code, leak fixed", OFFICIAL_FIXED_NP),
               ("bitrap_np_bwd32_distill", "honest"): ("official code, leak fixed", OFFICIAL_FIXED_NP)}

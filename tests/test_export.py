@@ -11,12 +11,18 @@ from bitrap.train import fit
 ort = pytest.importorskip("onnxruntime", reason="onnxruntime is in the test extras: pip install -e '.[test]'")
 
 
-@pytest.mark.parametrize("variant", ["bitrap_np", "bitrap_gmm", "bitrap_gmm-fresh", "bitrap_d"])
+OPTIONS = {"fresh": ["model.gmm_sample=fresh"],
+           "zdec": ["model.gmm_sample=fresh", "model.forward_z=true", "model.backward_cond=true"],
+           "ctx": ["model.backward_context=true", "model.backward_hidden=8"]}
+
+
+@pytest.mark.parametrize("variant", ["bitrap_np", "bitrap_np-ctx", "bitrap_gmm", "bitrap_gmm-fresh", "bitrap_gmm-zdec",
+                                     "bitrap_d"])
 def test_onnx_runtime_matches_pytorch(tmp_path, tiny_overrides, variant):
     run = tmp_path / variant
-    extra = ["model.gmm_sample=fresh"] if variant.endswith("-fresh") else []
-    fit(load_config(None, [*tiny_overrides, f"model.variant={variant.removesuffix('-fresh')}",
-                           "model.components=3", "optim.epochs=1", *extra]), run, progress=False)
+    name, _, option = variant.partition("-")
+    fit(load_config(None, [*tiny_overrides, f"model.variant={name}", "model.components=3", "optim.epochs=1",
+                           *OPTIONS.get(option, [])]), run, progress=False)
     onnx_path = tmp_path / "m.onnx"
     assert main(["export", str(run), "--onnx", str(onnx_path)]) == 0
     model, _, _ = load_model(run)

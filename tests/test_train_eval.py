@@ -70,7 +70,8 @@ def test_cli_train_eval(tmp_path, tiny_overrides, capsys):
     assert main(args) == 0
     assert load_config(run / "config.yaml").optim.epochs == 1
     assert main(["eval", str(run), "--samples", "4", "--report", str(tmp_path / "r.json")]) == 0
-    assert "best-of-4 ADE" in capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert "best-of-4 ADE" in captured.out and "sampling" in captured.err  # the tqdm bar
     assert main(["eval", str(run), "--samples", "4", "--no-progress"]) == 0
     captured = capsys.readouterr()
     assert "best-of-4 ADE" in captured.out and "sampling" not in captured.err  # no tqdm bar

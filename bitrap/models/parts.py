@@ -230,7 +230,8 @@ class BidirectionalDecoder(nn.Module):
         def step_input(value: Tensor, t: int) -> Tensor:
             e = self.bwd_input(value)
             if context is not None:
-                e = (e.view(context.shape[0], -1, e.shape[-1]) + context[:, None, t]).view(e.shape)
+                # flatten, not view(e.shape): an ONNX trace would freeze e.shape into the graph
+                e = (e.view(context.shape[0], -1, e.shape[-1]) + context[:, None, t]).flatten(0, 1)
             return F.relu(e)
 
         bh, value, outs = init, first, []

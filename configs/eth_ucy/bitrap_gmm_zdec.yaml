@@ -1,8 +1,10 @@
 # BiTraP-GMM closer to the official code than bitrap_gmm.yaml: the forward decoder also starts from
 # [h, one-hot z] (official DEC_WITH_Z), so it runs once per component; at test each step's velocity
 # is a fresh draw from its Gaussian (the official rsample), not the draw fed back to the backward
-# GRU; and univ trains at least 3000 steps, as BiTraP-NP. Chosen on univ validation (legacy), before
-# any of its test numbers were read: docs/results.md, "Closing the legacy GMM gap".
+# GRU; and univ trains at least 3000 steps, as BiTraP-NP. Each of the three was screened on its own
+# on univ validation (legacy); the combination itself was not screened before this file was written,
+# and the test numbers of the single screens had been read by then: docs/results.md, "Closing the
+# legacy GMM gap".
 #   bitrap reproduce eth_ucy --model bitrap_gmm_zdec --protocol legacy --nll --nll-max-agents 6000 --set run.precision=bf16
 # Everything else as bitrap_gmm.yaml. A training step costs ~1.8x bitrap_gmm's (docs/results.md).
 data:

@@ -8,6 +8,7 @@ import torch
 from bitrap.config import Config
 from bitrap.data.batch import TrajBatch
 from bitrap.models import build_model
+from bitrap.models import gaussian as G
 from bitrap.models.bitrap_gmm import zclip
 
 
@@ -245,13 +246,14 @@ def test_component_conditioning_sampled_mean_path_equals_the_mixture_and_learns(
     assert weight.grad.abs().sum() > 0
 
 
-@pytest.mark.parametrize("key, value", [("backward_cond", True), ("forward_z", True), ("mi_on", "both")])
+@pytest.mark.parametrize("key, value", [("backward_cond", True), ("forward_z", True), ("mi_on", "both"),
+                                        ("gmm_sample", "mean")])
 def test_gmm_only_keys_are_checked(key, value):
     from bitrap.config import ConfigError
 
     cfg = Config()
     setattr(cfg.model, key, value)
-    if key != "mi_on":
+    if key in ("backward_cond", "forward_z"):
         cfg.model.variant = "bitrap_np"
     with pytest.raises(ConfigError, match=f"model.{key}"):
         cfg.validate()
@@ -276,6 +278,18 @@ def test_fresh_sampling_redraws_around_the_fed_back_means():
         pred = fresh(bt.x, bt.obs_len, samples=4, generator=torch.Generator().manual_seed(0))
     torch.testing.assert_close(same_noise, fed)
     assert not torch.allclose(mean_path, fed) and not torch.allclose(redrawn, fed)
+    # zero output noise: the integrated means of the steps, the means conditioned on the fed-back draws
+    with torch.no_grad():
+        h = fresh.encoder(bt.x, bt.obs_len)
+        comp = (u[..., None] > fresh._log_pi(fresh.prior(h), 5.0).exp().cumsum(-1)[:, None, :]).sum(-1)
+        rows = torch.arange(3)[:, None]
+        cond = fresh._cond(h)
+        goal_mu, goal_cov = fresh._split(fresh.goal_head(cond))
+        goal = G.sample_blocks(goal_mu[rows, comp], goal_cov[rows, comp], eg)
+        mu, _, _ = fresh._decode(fresh.decoder.backward_init(cond)[rows, comp].reshape(15, -1),
+                                 fresh._forward_rows(h)[rows, comp].reshape(15, 12, -1), goal.reshape(15, 2),
+                                 ev.reshape(15, 12, 2))
+    torch.testing.assert_close(mean_path, 0.4 * mu.view(3, 5, 12, 2).cumsum(2))
     assert pred.traj.shape == (3, 4, 12, 2)
     with pytest.raises(ValueError, match="takes 4"):
         fresh(bt.x, bt.obs_len, noise=(u, eg, ev))
