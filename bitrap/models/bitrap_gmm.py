@@ -111,10 +111,15 @@ class BiTraPGMM(nn.Module):
         """Raw head output (..., 5 nb) -> means (..., D), block covariances (..., nb, 2, 2)."""
         return G.split_blocks(params, self.cfg.log_sigma_min)
 
+    def _one_hot(self, h: Tensor) -> Tensor:
+        """Every component's one-hot code for each agent of h: (B, C, C), h's device and dtype."""
+        c = self.cfg.components
+        return torch.eye(c, device=h.device, dtype=h.dtype)[None].expand(h.shape[0], c, c)
+
     def _cond(self, h: Tensor) -> Tensor:
         """[h, one-hot z] for every component: (B, C, H + C)."""
         b, c = h.shape[0], self.cfg.components
-        eye = torch.eye(c, device=h.device, dtype=h.dtype)[None].expand(b, c, c)
+        eye = self._one_hot(h)
         return torch.cat([h[:, None].expand(b, c, -1), eye], dim=-1)
 
     def _forward_rows(self, h: Tensor) -> Tensor:
@@ -124,7 +129,7 @@ class BiTraPGMM(nn.Module):
         b, c = h.shape[0], self.cfg.components
         if self.decoder.fwd_cond is None:
             return self.decoder.out_fwd(self.decoder.roll_forward(h))[:, None].expand(b, c, -1, -1)
-        eye = torch.eye(c, device=h.device, dtype=h.dtype)[None].expand(b, c, c).reshape(b * c, c)
+        eye = self._one_hot(h).reshape(b * c, c)
         h_rows = h[:, None].expand(b, c, -1).reshape(b * c, -1)
         return self.decoder.out_fwd(self.decoder.roll_forward(h_rows, eye)).view(b, c, self.horizon, -1)
 
