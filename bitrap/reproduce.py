@@ -251,8 +251,9 @@ def reproduce_boxes(benchmark: str = "jaad", model: str = "bitrap_np", seeds: tu
     """Train + evaluate ``configs/<benchmark>/<model>.yaml`` (JAAD or PIE boxes) per seed; resumable.
 
     Runs live under ``<out>/<benchmark>/<model>/seed<seed>``. The table in ``results`` gathers every
-    model of the benchmark that has a report, with the Kalman and constant-velocity baselines
-    measured on the same windows and the paper's Table I for JAAD.
+    model of the benchmark that has a report (and keeps, as they were, the rows of runs no longer on
+    disk), with the Kalman and constant-velocity baselines measured on the same windows and the
+    paper's Table I for JAAD.
     """
     if benchmark not in ("jaad", "pie"):
         raise ValueError(f"benchmark={benchmark!r}: expected jaad or pie")
@@ -291,16 +292,25 @@ def reproduce_boxes(benchmark: str = "jaad", model: str = "bitrap_np", seeds: tu
     return rows
 
 
-def box_table_markdown(benchmark: str, rows: list[dict]) -> str:
-    """Per model and seed: box MSEs, C-MSE, CF-MSE (and NLL); baselines; the paper's Table I."""
+def box_table_markdown(benchmark: str, rows: list[dict], kept: dict[tuple[str, int], str] | None = None,
+                       kept_notes: list[str] | None = None) -> str:
+    """Per model and seed: box MSEs, C-MSE, CF-MSE (and NLL); baselines; the paper's Table I.
+
+    ``kept`` maps (model, seed) to a finished row line of an earlier table whose run is no longer
+    on disk; it is shown as it was, with its ``kept_notes`` (its NLL-subsampling footnote items).
+    """
     head = "| model | seed | samples | MSE 0.5 s | MSE 1.0 s | MSE 1.5 s | C-MSE | CF-MSE | NLL | train s | command |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     order = {m: i for i, m in enumerate(BOX_MODELS)}
-    for r in sorted(rows, key=lambda r: (order.get(r["model"], 99), r["seed"])):
+    entries = [((r["model"], r["seed"]), r) for r in rows] + list((kept or {}).items())
+    for (model, seed), r in sorted(entries, key=lambda e: (order.get(e[0][0], 99), e[0][1])):
+        if isinstance(r, str):
+            lines.append(r)
+            continue
         b = r["box"]
         nll = f"{r['anll']:.1f}" + ("*" if r.get("nll_stride", 1) > 1 else "") if "anll" in r else "–"
         cells = " | ".join(f"{b[k]:.0f}" for k in BOX_KEYS)
-        lines.append(f"| {r['model']} | {r['seed']} | {r['samples']} | {cells} | {nll} | "
+        lines.append(f"| {model} | {seed} | {r['samples']} | {cells} | {nll} | "
                      f"{r.get('train_seconds', '–')} | `{'`, `'.join(r.get('commands', []))}` |")
     if rows:
         first = rows[0]
@@ -312,8 +322,8 @@ def box_table_markdown(benchmark: str, rows: list[dict]) -> str:
             cells = " | ".join("–" if v is None else str(v) for v in ref[:5])
             lines.append(f"| paper: {name} | – | {20 if name in ('bitrap_np', 'bitrap_gmm') else 1} | {cells} | "
                          f"{ref[5] if ref[5] is not None else '–'} | – | Yao et al. 2021, Table I |")
-    strided = sorted({f"{r['model']}: every {r['nll_stride']}th test window ({r['nll_agents']} windows)"
-                      for r in rows if r.get("nll_stride", 1) > 1})
+    strided = sorted({f"{r['model']}: every {_ordinal(r['nll_stride'])} test window ({r['nll_agents']} windows)"
+                      for r in rows if r.get("nll_stride", 1) > 1} | set(kept_notes or []))
     notes = ["", "Squared pixels on x1, y1, x2, y2 (MSE over the first 15/30/45 frames) and box centres "
              "(C-MSE over 45 frames, CF-MSE at the last); best of 20 samples per window for the stochastic "
              "models (minimum of the window's averaged error), then the mean over windows. NLL: KDE-NLL of the "
@@ -324,12 +334,30 @@ def box_table_markdown(benchmark: str, rows: list[dict]) -> str:
 
 
 def write_box_table(path: Path, benchmark: str, rows: list[dict]) -> None:
-    """Replace (or append) the benchmark's Table-I section of the results document."""
+    """Replace (or append) the benchmark's Table-I section of the results document.
+
+    Rows of the section's earlier version whose runs are no longer on disk are kept as they were
+    (a logged note names them), so re-running one model never drops another model's row.
+    """
     start, end = f"<!-- bitrap:{benchmark}:start -->", f"<!-- bitrap:{benchmark}:end -->"
     name = {"jaad": "JAAD", "pie": "PIE"}[benchmark]
-    body = f"{start}\n### {name}: box prediction (Table I)\n\n{box_table_markdown(benchmark, rows)}\n{end}"
     text = path.read_text() if path.exists() else "# Results\n"
     pattern = re.compile(re.escape(start) + ".*?" + re.escape(end), re.S)
+    kept, kept_notes = {}, []
+    if old := pattern.search(text):
+        on_disk = {(r["model"], r["seed"]) for r in rows}
+        for line in old.group(0).splitlines():
+            m = re.match(r"\| (\w+) \| (\d+) \| ", line)
+            if m and (m[1], int(m[2])) not in on_disk:
+                kept[(m[1], int(m[2]))] = line
+            if line.startswith("\\* NLL on a regular subsample"):
+                items = line.split(": ", 1)[1].rstrip(".").split("; ")
+                kept_notes = [i for i in items if i.split(":")[0] in {k[0] for k in kept}]
+        if kept:
+            log.info("%s: kept the rows of %s from the document (no report on disk)", path,
+                     ", ".join(f"{m} seed {s}" for m, s in sorted(kept)))
+    body = (f"{start}\n### {name}: box prediction (Table I)\n\n"
+            f"{box_table_markdown(benchmark, rows, kept, kept_notes)}\n{end}")
     text = pattern.sub(lambda _: body, text) if pattern.search(text) else text.rstrip() + "\n\n" + body + "\n"
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text)

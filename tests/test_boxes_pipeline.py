@@ -1,5 +1,6 @@
 """First-person boxes through the same training and evaluation code as bird's-eye tracks."""
 
+import shutil
 import zipfile
 
 import numpy as np
@@ -134,5 +135,12 @@ def test_reproduce_jaad_writes_table_one_and_box_nll(tmp_path):
     # A second call is a no-op on finished runs (resumable), and the table is rewritten, not appended.
     reproduce_boxes("jaad", "bitrap_d", out=out, overrides=small, results=results, progress=False)
     assert results.read_text().count("| bitrap_d | 0 |") == 1
+    # A row whose run is gone from disk stays in the table as it was, with its NLL footnote.
+    shutil.rmtree(out / "jaad" / "bitrap_np")
+    before = [line for line in results.read_text().splitlines() if line.startswith("| bitrap_np | 0 |")]
+    reproduce_boxes("jaad", "bitrap_d", out=out, overrides=small, results=results, progress=False)
+    text = results.read_text()
+    assert [line for line in text.splitlines() if line.startswith("| bitrap_np | 0 |")] == before
+    assert "bitrap_np: every 3rd test window (4 windows)" in text and text.count("| bitrap_d | 0 |") == 1
     with pytest.raises(ValueError, match="jaad or pie"):
         reproduce_boxes("kitti", "bitrap_np", out=out, results=None)
