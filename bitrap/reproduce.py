@@ -225,8 +225,17 @@ def write_table(path: Path, model: str, protocol: str, rows: list[dict], command
     end = f"<!-- bitrap:eth_ucy:{model}:{protocol}:end -->"
     body = (f"{start}\n### ETH-UCY, {model}, protocol `{protocol}`\n\n"
             f"{table_markdown(model, protocol, rows, command)}\n{end}")
+    _write_section(path, start, end, body)
+
+
+def _section_pattern(start: str, end: str) -> re.Pattern:
+    return re.compile(re.escape(start) + ".*?" + re.escape(end), re.S)
+
+
+def _write_section(path: Path, start: str, end: str, body: str) -> None:
+    """Replace the document's start..end section by ``body`` (or append it), atomically."""
     text = path.read_text() if path.exists() else "# Results\n"
-    pattern = re.compile(re.escape(start) + ".*?" + re.escape(end), re.S)
+    pattern = _section_pattern(start, end)
     text = pattern.sub(lambda _: body, text) if pattern.search(text) else text.rstrip() + "\n\n" + body + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
@@ -341,10 +350,8 @@ def write_box_table(path: Path, benchmark: str, rows: list[dict]) -> None:
     """
     start, end = f"<!-- bitrap:{benchmark}:start -->", f"<!-- bitrap:{benchmark}:end -->"
     name = {"jaad": "JAAD", "pie": "PIE"}[benchmark]
-    text = path.read_text() if path.exists() else "# Results\n"
-    pattern = re.compile(re.escape(start) + ".*?" + re.escape(end), re.S)
     kept, kept_notes = {}, []
-    if old := pattern.search(text):
+    if path.exists() and (old := _section_pattern(start, end).search(path.read_text())):
         on_disk = {(r["model"], r["seed"]) for r in rows}
         for line in old.group(0).splitlines():
             m = re.match(r"\| (\w+) \| (\d+) \| ", line)
@@ -358,7 +365,4 @@ def write_box_table(path: Path, benchmark: str, rows: list[dict]) -> None:
                      ", ".join(f"{m} seed {s}" for m, s in sorted(kept)))
     body = (f"{start}\n### {name}: box prediction (Table I)\n\n"
             f"{box_table_markdown(benchmark, rows, kept, kept_notes)}\n{end}")
-    text = pattern.sub(lambda _: body, text) if pattern.search(text) else text.rstrip() + "\n\n" + body + "\n"
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    _write_section(path, start, end, body)
