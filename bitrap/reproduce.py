@@ -220,12 +220,72 @@ def _avg_ref(ref: dict) -> tuple[float, float]:
 
 
 def write_table(path: Path, model: str, protocol: str, rows: list[dict], command: str) -> None:
-    """Replace (or append) this setting's section of the results document."""
+    """Replace (or append) this setting's section of the results document.
+
+    Scene rows of the section's earlier version whose runs are no longer on disk are read back
+    from it and kept (with their commands and NLL footnote; a logged note names them), so running
+    some scenes never drops the others, and the average covers all five once all have a row (a
+    seed mixing kept and fresh rows averages the kept rows' rounded cells: within 0.0005).
+    """
     start = f"<!-- bitrap:eth_ucy:{model}:{protocol}:start -->"
     end = f"<!-- bitrap:eth_ucy:{model}:{protocol}:end -->"
-    body = (f"{start}\n### ETH-UCY, {model}, protocol `{protocol}`\n\n"
-            f"{table_markdown(model, protocol, rows, command)}\n{end}")
+    old_averages: dict[str, str] = {}
+    if path.exists() and (old := _section_pattern(start, end).search(path.read_text())):
+        if not rows:
+            return  # nothing on disk: the section stays exactly as it is
+        kept, old_commands = _rows_from_table(old.group(0), {(r["scene"], r["seed"]) for r in rows})
+        if kept:
+            log.info("%s: kept the rows of %s from the document (no report on disk)", path,
+                     ", ".join(f"{r['scene']} seed {r['seed']}" for r in kept))
+            command = "`, `".join(sorted({c for c in (*command.split("`, `"), *old_commands) if c}))
+            order = {s: i for i, s in enumerate(SCENES)}
+            # A seed with no report on disk keeps its average line: it was computed from unrounded values.
+            fresh_seeds = {str(r["seed"]) for r in rows}
+            old_averages = {m[1]: m[0] for m in re.finditer(r"^\| \*\*average\*\* \| (\d+) \|.*$", old.group(0), re.M)
+                            if m[1] not in fresh_seeds}
+            rows = sorted([*rows, *kept], key=lambda r: (r["seed"], order.get(r["scene"], 99)))
+    table = table_markdown(model, protocol, rows, command)
+    table = re.sub(r"^\| \*\*average\*\* \| (\d+) \|.*$", lambda m: old_averages.get(m[1], m[0]), table, flags=re.M)
+    body = f"{start}\n### ETH-UCY, {model}, protocol `{protocol}`\n\n{table}\n{end}"
     _write_section(path, start, end, body)
+
+
+def _rows_from_table(section: str, on_disk: set[tuple[str, int]]) -> tuple[list[dict], list[str]]:
+    """Read back the scene rows of a :func:`table_markdown` section that are not in ``on_disk``.
+
+    Returns the rows (as report-like dicts: ade, fde, constant_velocity, and fde_ml, anll, fnll,
+    nll_stride, nll_agents, train_seconds where the table has them) and the section's commands.
+    """
+    lines = section.splitlines()
+    header = next((x for x in lines if x.startswith("| scene | seed |")), None)
+    if header is None:
+        return [], []
+    names = [c.strip() for c in header.strip("|").split("|")]
+    strides = {m[1]: (int(m[2]), int(m[3])) for line in lines if line.startswith("\\* NLL on")
+               for m in re.finditer(r"(\w+) every (\d+)\w\w window \((\d+) agents\)", line)}
+    commands = next((x.removeprefix("Command(s): `").rstrip().removesuffix("`").split("`, `")
+                     for x in lines if x.startswith("Command(s): `")), [])
+    kept = []
+    for line in lines:
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) != len(names) or cells[0] not in SCENES or not cells[1].isdigit():
+            continue
+        scene, seed = cells[0], int(cells[1])
+        if (scene, seed) in on_disk:
+            continue
+        col = dict(zip(names[7:], cells[7:]))  # optional columns by name, after the fixed seven
+        row = {"scene": scene, "seed": seed, "n_agents": int(cells[2]), "ade": float(cells[3]),
+               "fde": float(cells[4]), "constant_velocity": {"ade": float(cells[5]), "fde": float(cells[6])}}
+        if col.get("FDE-ML", "–") != "–":
+            row["fde_ml"] = float(col["FDE-ML"])
+        if col.get("ANLL", "–") != "–":
+            row["anll"], row["fnll"] = float(col["ANLL"].rstrip("*")), float(col["FNLL"].rstrip("*"))
+            if col["ANLL"].endswith("*") and scene in strides:
+                row["nll_stride"], row["nll_agents"] = strides[scene]
+        if col.get("train s", "–") != "–":
+            row["train_seconds"] = float(col["train s"])
+        kept.append(row)
+    return kept, commands
 
 
 def _section_pattern(start: str, end: str) -> re.Pattern:

@@ -144,3 +144,31 @@ def test_subsampled_nll_footnote_uses_english_ordinals():
 
     assert [_ordinal(n) for n in (2, 3, 5, 11, 13, 21, 22, 112)] == \
         ["2nd", "3rd", "5th", "11th", "13th", "21st", "22nd", "112th"]
+
+
+def test_eth_table_keeps_scene_rows_whose_runs_are_gone(tmp_path):
+    from bitrap.data.eth_ucy import SCENES
+    from bitrap.reproduce import write_table
+
+    def report(scene: str, i: int) -> dict:
+        r = {"scene": scene, "seed": 0, "n_agents": 100 + i, "ade": 0.1 + i / 100, "fde": 0.2 + i / 100,
+             "constant_velocity": {"ade": 0.5, "fde": 1.0}, "fde_ml": 0.7, "anll": -1.0 - i, "fnll": 2.0,
+             "train_seconds": 60.0}
+        return {**r, "nll_stride": 5, "nll_agents": 21} if scene == "univ" else r
+
+    reports = [report(s, i) for i, s in enumerate(SCENES)]
+    path = tmp_path / "results.md"
+    path.write_text("# Results\n\nother text\n")
+    write_table(path, "bitrap_gmm", "legacy", [r for r in reports if r["scene"] in ("univ", "zara1")], "cmd a")
+    assert "| **average** |" not in path.read_text()  # two scenes: no average yet
+    write_table(path, "bitrap_gmm", "legacy", [r for r in reports if r["scene"] not in ("univ", "zara1")], "cmd b")
+    text = path.read_text()
+    assert "other text" in text and text.count("bitrap_gmm:legacy:start") == 1
+    assert [line.split(" | ")[0] for line in text.splitlines() if line.startswith("| ") and " | 0 | 1" in line] == \
+        [f"| {s}" for s in SCENES]  # all five, in the usual order
+    assert "Command(s): `cmd a`, `cmd b`" in text and "univ every 5th window (21 agents)" in text
+    assert "| **average** | 0 | | 0.120 | 0.220 | 0.500 | 1.000 | 0.700 | -3.00 | 2.00 |" in text
+    # Regenerating with every report at hand gives the same document as reading rows back.
+    write_table(tmp_path / "direct.md", "bitrap_gmm", "legacy", reports, "cmd a`, `cmd b")
+    direct = (tmp_path / "direct.md").read_text().split("<!--", 1)[1]
+    assert text.split("<!--", 1)[1] == direct
