@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import warnings
 
@@ -19,9 +20,34 @@ def resolve_device(name: str = "auto") -> torch.device:
     return dev
 
 
+@functools.cache
+def cpu_has_native_bf16() -> bool | None:
+    """Whether this CPU multiplies bf16 in hardware (AVX512-BF16 or AMX); None where torch cannot tell."""
+    probes = [getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+    if not all(callable(p) for p in probes):
+        return None
+    return any(p() for p in probes)
+
+
+@functools.cache
+def _warn_slow_bf16() -> None:
+    """Warn (once per process) that bf16 autocast on this CPU is emulated."""
+    warnings.warn("precision bf16 on a CPU without bf16 hardware (no AVX512-BF16/AMX): autocast is emulated "
+                  "and much slower than fp32 here; use --set run.precision=fp32", RuntimeWarning, stacklevel=3)
+    logging.getLogger("bitrap").warning("bf16 requested on a CPU without bf16 hardware: expect it to be much "
+                                        "slower than fp32")
+
+
 def autocast(device: torch.device, precision: str) -> contextlib.AbstractContextManager:
-    """bf16 autocast for the matrix products when ``precision == 'bf16'``, else a no-op."""
+    """bf16 autocast for the matrix products when ``precision == 'bf16'``, else a no-op.
+
+    On a CPU without bf16 hardware (e.g. AMD Zen 3) autocast still works but is emulated, about
+    10x slower than fp32 for a GMM training step (measured: 1.7 s fp32 vs > 16 s bf16 per step):
+    this warns once rather than silently changing the numerics to fp32.
+    """
     if precision == "bf16":
+        if device.type == "cpu" and cpu_has_native_bf16() is False:
+            _warn_slow_bf16()
         return torch.autocast(device.type, dtype=torch.bfloat16)
     return contextlib.nullcontext()
 

@@ -56,3 +56,26 @@ def test_predictor_compile_predicts_what_eval_samples(tiny_np_run):
     ref = Predictor.load(tiny_np_run).predict(obs, samples=9, seed=3)
     out = Predictor.load(tiny_np_run, compile=True).predict(obs, samples=9, seed=3)
     np.testing.assert_allclose(out.futures, ref.futures, atol=1e-4)
+
+
+def test_bf16_on_a_cpu_without_bf16_hardware_warns_once(monkeypatch):
+    import warnings
+
+    import bitrap.device as device
+
+    monkeypatch.setattr(device, "cpu_has_native_bf16", lambda: False)
+    device._warn_slow_bf16.cache_clear()
+    cpu = torch.device("cpu")
+    with pytest.warns(RuntimeWarning, match="run.precision=fp32"):
+        with device.autocast(cpu, "bf16"):
+            assert (torch.ones(2, 2) @ torch.ones(2, 2)).dtype == torch.bfloat16
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the second use is quiet, and fp32 never warns
+        with device.autocast(cpu, "bf16"), device.autocast(cpu, "fp32"):
+            pass
+    monkeypatch.setattr(device, "cpu_has_native_bf16", lambda: True)
+    device._warn_slow_bf16.cache_clear()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with device.autocast(cpu, "bf16"):
+            pass
