@@ -41,9 +41,9 @@ def _warn_slow_bf16() -> None:
 def autocast(device: torch.device, precision: str) -> contextlib.AbstractContextManager:
     """bf16 autocast for the matrix products when ``precision == 'bf16'``, else a no-op.
 
-    On a CPU without bf16 hardware (e.g. AMD Zen 3) autocast still works but is emulated, about
-    10x slower than fp32 for a GMM training step (measured: 1.7 s fp32 vs > 16 s bf16 per step):
-    this warns once rather than silently changing the numerics to fp32.
+    On a CPU without bf16 hardware (e.g. AMD Zen 3) autocast still works but is emulated, over 10x
+    slower than fp32 for a GMM training step (measured: 30 steps took 52 s in fp32 and had not
+    finished after 600 s in bf16): this warns once rather than silently switching to fp32.
     """
     if precision == "bf16":
         if device.type == "cpu" and cpu_has_native_bf16() is False:
