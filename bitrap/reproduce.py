@@ -219,6 +219,10 @@ def _avg_ref(ref: dict) -> tuple[float, float]:
     return (sum(v[0] for v in ref.values()) / len(ref), sum(v[1] for v in ref.values()) / len(ref))
 
 
+#: A table_markdown average row; group 1 is its seed.
+_AVERAGE_LINE = re.compile(r"^\| \*\*average\*\* \| (\d+) \|.*$", re.M)
+
+
 def write_table(path: Path, model: str, protocol: str, rows: list[dict], command: str) -> None:
     """Replace (or append) this setting's section of the results document.
 
@@ -241,11 +245,10 @@ def write_table(path: Path, model: str, protocol: str, rows: list[dict], command
             order = {s: i for i, s in enumerate(SCENES)}
             # A seed with no report on disk keeps its average line: it was computed from unrounded values.
             fresh_seeds = {str(r["seed"]) for r in rows}
-            old_averages = {m[1]: m[0] for m in re.finditer(r"^\| \*\*average\*\* \| (\d+) \|.*$", old.group(0), re.M)
-                            if m[1] not in fresh_seeds}
+            old_averages = {m[1]: m[0] for m in _AVERAGE_LINE.finditer(old.group(0)) if m[1] not in fresh_seeds}
             rows = sorted([*rows, *kept], key=lambda r: (r["seed"], order.get(r["scene"], 99)))
     table = table_markdown(model, protocol, rows, command)
-    table = re.sub(r"^\| \*\*average\*\* \| (\d+) \|.*$", lambda m: old_averages.get(m[1], m[0]), table, flags=re.M)
+    table = _AVERAGE_LINE.sub(lambda m: old_averages.get(m[1], m[0]), table)
     body = f"{start}\n### ETH-UCY, {model}, protocol `{protocol}`\n\n{table}\n{end}"
     _write_section(path, start, end, body)
 
