@@ -23,6 +23,7 @@ from torch import Tensor, nn
 from bitrap.config import ModelConfig, OptimConfig
 from bitrap.data.batch import TrajBatch
 from bitrap.data.features import POSITION_SCALE
+from bitrap.device import autocast
 from bitrap.models.parts import (
     BidirectionalDecoder,
     Encoder,
@@ -125,8 +126,7 @@ class BiTraP(nn.Module):
     @torch.no_grad()
     def best_paths(self, h: Tensor, goal: Tensor, y: Tensor) -> Tensor:
         """Index (B,) of the sample whose decoded path (from goal (B, K, 2)) is nearest y (B, T, 2)."""
-        bf16 = self.cfg.select_precision == "bf16"
-        with torch.autocast(h.device.type, dtype=torch.bfloat16, enabled=bf16):
+        with autocast(h.device, "bf16" if self.cfg.select_precision == "bf16" else "fp32"):
             traj = self.decoder(h, goal)
         return torch.linalg.norm(traj.float() - y[:, None], dim=-1).sum(-1).argmin(dim=1)
 
