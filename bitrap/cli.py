@@ -66,7 +66,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--model", default="bitrap_np",
                    help="setting = configs/<benchmark>/<model>.yaml: eth_ucy: bitrap_np, bitrap_np_separate, "
                         "bitrap_gmm, bitrap_gmm_zdec, bitrap_gmm_nobiloss, trap_np, bitrap_d; "
-                        "jaad / pie: bitrap_np, bitrap_gmm, bitrap_d, lstm; jaad also bitrap_np_velocity")
+                        "jaad / pie: bitrap_np, bitrap_gmm, bitrap_d, lstm; "
+                        "jaad also bitrap_np_velocity, bitrap_d_velocity")
     r.add_argument("--nll", action="store_true", help="also KDE-NLL from 2000 samples per agent")
     r.add_argument("--nll-max-agents", type=int, help="per scene, NLL on every n-th test window so that at "
                    "most this many are scored (default: all on eth_ucy, 1000 on jaad / pie)")
