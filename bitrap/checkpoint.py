@@ -3,20 +3,27 @@
 ``<run>/checkpoints/<name>.safetensors``  model weights
 ``<run>/checkpoints/<name>.json``         {"config": ..., "epoch": ..., "step": ..., ...}
 ``<run>/checkpoints/<name>.optim.safetensors``  optimiser moments (``last`` only, for resuming)
-Files are written to a temporary name and renamed, so a killed run never leaves half a file.
+Files are written to a temporary name and renamed, so a killed run never leaves half a file. The
+files of one save share a stamp (``save_stamp`` in the JSON, safetensors metadata ``bitrap_save``),
+so a run killed between two renames is caught on load instead of pairing weights with another
+save's step counter or optimiser moments.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import uuid
 from pathlib import Path
 
 import torch
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from bitrap.config import Config
 from bitrap.models import BiTraP, BiTraPGMM, build_model
+
+STAMP_KEY = "bitrap_save"
 
 
 def _atomic(path: Path, write) -> None:
@@ -29,6 +36,7 @@ def save_checkpoint(folder: Path, name: str, model: torch.nn.Module, cfg: Config
                     optimizer: torch.optim.Optimizer | None = None) -> Path:
     """Write ``name``.safetensors/.json (and optimiser state) under ``folder``; returns the weights path."""
     folder.mkdir(parents=True, exist_ok=True)
+    stamp = {STAMP_KEY: uuid.uuid4().hex}
     weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     if optimizer is not None:
         tensors, groups = {}, []
@@ -39,9 +47,9 @@ def save_checkpoint(folder: Path, name: str, model: torch.nn.Module, cfg: Config
         for g in optimizer.param_groups:
             groups.append({k: v for k, v in g.items() if k != "params"})
         meta = {**meta, "optimizer_groups": groups}
-        _atomic(folder / f"{name}.optim.safetensors", lambda p: save_file(tensors, str(p)))
-    _atomic(folder / f"{name}.safetensors", lambda p: save_file(weights, str(p)))
-    body = json.dumps({"config": cfg.to_dict(), **meta}, indent=2, default=float)
+        _atomic(folder / f"{name}.optim.safetensors", lambda p: save_file(tensors, str(p), metadata=stamp))
+    _atomic(folder / f"{name}.safetensors", lambda p: save_file(weights, str(p), metadata=stamp))
+    body = json.dumps({"config": cfg.to_dict(), **meta, "save_stamp": stamp[STAMP_KEY]}, indent=2, default=float)
     _atomic(folder / f"{name}.json", lambda p: p.write_text(body))
     return folder / f"{name}.safetensors"
 
@@ -66,11 +74,28 @@ def resolve_checkpoint(source: str | os.PathLike, name: str = "best") -> Path:
 
 
 def read_meta(weights: Path) -> dict:
-    """The JSON sidecar of a safetensors checkpoint (config, epoch, step, metrics)."""
+    """The JSON sidecar of a safetensors checkpoint (config, epoch, step, metrics), checked to come
+    from the same save as the weights."""
     try:
-        return json.loads(weights.with_suffix(".json").read_text())
+        meta = json.loads(weights.with_suffix(".json").read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"{weights.with_suffix('.json')}: invalid JSON ({e})") from None
+    _check_stamp(weights, meta)
+    return meta
+
+
+def _check_stamp(tensors: Path, meta: dict) -> None:
+    """Raise if ``tensors`` and the JSON sidecar were written by different saves (checkpoints from
+    before stamps were written carry none and pass)."""
+    expected = meta.get("save_stamp")
+    if expected is None:
+        return
+    with safe_open(str(tensors), "pt") as f:
+        found = (f.metadata() or {}).get(STAMP_KEY)
+    if found != expected:
+        raise ValueError(f"{tensors}: written by another save than {tensors.with_name(tensors.name.split('.')[0])}"
+                         f".json (stamp {found!r}, sidecar {expected!r}): the run was killed while saving "
+                         "this checkpoint; its files do not belong together")
 
 
 def load_model(source: str | os.PathLike, name: str = "best") -> tuple[BiTraP | BiTraPGMM, Config, dict]:
@@ -93,7 +118,9 @@ def load_model(source: str | os.PathLike, name: str = "best") -> tuple[BiTraP | 
 
 def load_optimizer_state(weights: Path, optimizer: torch.optim.Optimizer, meta: dict) -> None:
     """Restore optimiser moments and group settings saved by :func:`save_checkpoint`."""
-    tensors = load_file(str(weights.with_name(weights.stem + ".optim.safetensors")))
+    path = weights.with_name(weights.stem + ".optim.safetensors")
+    _check_stamp(path, meta)
+    tensors = load_file(str(path))
     params = [p for g in optimizer.param_groups for p in g["params"]]
     for key, value in tensors.items():
         i, name = key.split(".", 1)

@@ -77,7 +77,7 @@ def ship_run(run_dir: str | os.PathLike, name: str, out_dir: str | os.PathLike =
             "checkpoint_why": f"lowest validation {cfg.run.select_metric.upper()} over epochs",
             "val_fp32": _round(meta.get("val", {})), "licence": LICENCE_NOTE,
             "date": time.strftime("%Y-%m-%d")}
-    side = {**meta, "card": card}
+    side = {**{k: v for k, v in meta.items() if k != "save_stamp"}, "card": card}  # new weights, no stamp
     path.with_suffix(".json").write_text(json.dumps(side, indent=2, default=float))
     half, _, _ = load_model(path)
     val = load_split(cfg.data, "val", cfg.run.seed)

@@ -42,6 +42,29 @@ def test_resume_continues_exactly(tmp_path, tiny_overrides):
     assert va == vb
 
 
+def test_resume_refuses_checkpoint_files_from_two_saves(tmp_path, tiny_overrides):
+    """A run killed between the renames of one save (weights new, JSON old) is caught, not resumed."""
+    import shutil
+
+    cfg = load_config(None, [*tiny_overrides, "optim.epochs=2"])
+    fit(load_config(None, [*tiny_overrides, "optim.epochs=1"]), tmp_path / "a", progress=False)
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    fit(cfg, tmp_path / "a", resume=True, progress=False)  # the clean resume works
+    ckpt_a, ckpt_b = tmp_path / "a/checkpoints", tmp_path / "b/checkpoints"
+    stamp = json.loads((ckpt_b / "last.json").read_text())["save_stamp"]
+    assert len(stamp) == 32 and stamp != json.loads((ckpt_a / "last.json").read_text())["save_stamp"]
+    shutil.copy(ckpt_a / "last.safetensors", ckpt_b / "last.safetensors")  # epoch-1 weights, epoch-0 JSON
+    with pytest.raises(ValueError, match=r"last\.safetensors: written by another save than .*last\.json"):
+        fit(cfg, tmp_path / "b", resume=True, progress=False)
+    shutil.copy(ckpt_a / "last.json", ckpt_b / "last.json")  # weights and JSON agree, optimiser moments do not
+    with pytest.raises(ValueError, match=r"last\.optim\.safetensors: written by another save"):
+        fit(cfg, tmp_path / "b", resume=True, progress=False)
+    old = json.loads((ckpt_a / "best.json").read_text())
+    del old["save_stamp"]  # checkpoints from before stamps still load
+    (ckpt_a / "best.json").write_text(json.dumps(old))
+    evaluate_run(tmp_path / "a", "val", samples=2, seed=0, progress=False)
+
+
 def test_eval_is_deterministic_and_writes_report_and_samples(tmp_path, tiny_overrides):
     run = tmp_path / "run"
     fit(load_config(None, tiny_overrides), run, progress=False)
