@@ -85,11 +85,9 @@ def read_meta(weights: Path) -> dict:
 
 
 def _check_stamp(tensors: Path, meta: dict) -> None:
-    """Raise if ``tensors`` and the JSON sidecar were written by different saves (checkpoints from
-    before stamps were written carry none and pass)."""
+    """Raise if ``tensors`` and the JSON sidecar were written by different saves: their stamps differ,
+    or one has a stamp and the other none (checkpoints from before stamps carry none in both)."""
     expected = meta.get("save_stamp")
-    if expected is None:
-        return
     with safe_open(str(tensors), "pt") as f:
         found = (f.metadata() or {}).get(STAMP_KEY)
     if found != expected:

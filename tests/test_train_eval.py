@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from safetensors.torch import load_file
+from safetensors.torch import load_file, save_file
 
 from bitrap.cli import main
 from bitrap.config import load_config
@@ -60,9 +60,12 @@ def test_resume_refuses_checkpoint_files_from_two_saves(tmp_path, tiny_overrides
     with pytest.raises(ValueError, match=r"last\.optim\.safetensors: written by another save"):
         fit(cfg, tmp_path / "b", resume=True, progress=False)
     old = json.loads((ckpt_a / "best.json").read_text())
-    del old["save_stamp"]  # checkpoints from before stamps still load
+    del old["save_stamp"]  # weights stamped, JSON not: also two saves
     (ckpt_a / "best.json").write_text(json.dumps(old))
-    evaluate_run(tmp_path / "a", "val", samples=2, seed=0, progress=False)
+    with pytest.raises(ValueError, match="written by another save"):
+        evaluate_run(tmp_path / "a", "val", samples=2, seed=0, progress=False)
+    save_file(load_file(str(ckpt_a / "best.safetensors")), str(ckpt_a / "best.safetensors"))
+    evaluate_run(tmp_path / "a", "val", samples=2, seed=0, progress=False)  # from before stamps: loads
 
 
 def test_eval_is_deterministic_and_writes_report_and_samples(tmp_path, tiny_overrides):
