@@ -91,9 +91,10 @@ def _check_stamp(tensors: Path, meta: dict) -> None:
     with safe_open(str(tensors), "pt") as f:
         found = (f.metadata() or {}).get(STAMP_KEY)
     if found != expected:
-        raise ValueError(f"{tensors}: written by another save than {tensors.with_name(tensors.name.split('.')[0])}"
-                         f".json (stamp {found!r}, sidecar {expected!r}): the run was killed while saving "
-                         "this checkpoint; its files do not belong together")
+        sidecar = tensors.with_name(tensors.name.split(".")[0] + ".json")  # last.optim.safetensors -> last.json
+        raise ValueError(f"{tensors}: written by another save than {sidecar} (stamp {found!r}, sidecar "
+                         f"{expected!r}): the run was killed while saving this checkpoint; its files do not "
+                         "belong together")
 
 
 def load_model(source: str | os.PathLike, name: str = "best") -> tuple[BiTraP | BiTraPGMM, Config, dict]:
