@@ -119,20 +119,50 @@ def _add_nll(report: dict, run_dir: Path, seed: int, device: str, progress: bool
 
 
 def nll_figures(out: Path, protocol: str, folder: Path) -> list[Path]:
-    """Per-step KDE-NLL curves, one PNG per scene, for every setting of ``protocol`` scored with --nll."""
+    """Per-step KDE-NLL curves, one PNG per scene, for every setting of ``protocol`` scored with --nll.
+
+    The curves are also kept in a JSON next to each PNG, so that a model whose run folder is gone
+    (another machine, a pruned ``runs/``) keeps its line when the figure is redrawn, as its table row does.
+    """
     from bitrap.plot import plot_nll_curves
 
     paths = []
     for scene in SCENES:
-        curves = {}
+        stem = folder / f"nll_per_step_{protocol}_{scene}"
+        curves = _kept_curves(stem.with_suffix(".json"))
+        found = False
         for report in sorted((out / "eth_ucy").glob(f"*-{protocol}/seed0/{scene}/test_report.json")):
             r = json.loads(report.read_text())
             if "nll_per_step" in r:
-                curves[report.parents[2].name.removesuffix(f"-{protocol}")] = r["nll_per_step"]
-        if curves:
-            paths.append(plot_nll_curves(curves, folder / f"nll_per_step_{protocol}_{scene}.png",
+                curves[report.parents[2].name.removesuffix(f"-{protocol}")] = [float(v) for v in r["nll_per_step"]]
+                found = True
+        if found:
+            curves = dict(sorted(curves.items()))
+            _write_text_atomic(stem.with_suffix(".json"), json.dumps(curves, indent=1) + "\n")
+            paths.append(plot_nll_curves(curves, stem.with_suffix(".png"),
                                          f"ETH-UCY {scene}, protocol {protocol}: KDE-NLL per step (seed 0)"))
     return paths
+
+
+def _kept_curves(path: Path) -> dict[str, list[float]]:
+    """Curves saved by an earlier :func:`nll_figures` call ({model: per-step NLL}); empty when there are none."""
+    if not path.exists():
+        return {}
+    try:
+        curves = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e}); delete it to redraw the figure from runs on disk") from None
+    if not isinstance(curves, dict) or not all(
+            isinstance(v, list) and all(isinstance(x, (int, float)) for x in v) for v in curves.values()):
+        raise ValueError(f"{path}: expected {{model: [per-step NLL, ...]}}; delete it to redraw from runs on disk")
+    return curves
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
 
 
 def training_seconds(run_dir: Path) -> float:
@@ -300,10 +330,7 @@ def _write_section(path: Path, start: str, end: str, body: str) -> None:
     text = path.read_text() if path.exists() else "# Results\n"
     pattern = _section_pattern(start, end)
     text = pattern.sub(lambda _: body, text) if pattern.search(text) else text.rstrip() + "\n\n" + body + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    _write_text_atomic(path, text)
 
 
 # -- first-person view (JAAD, PIE): Table I ---------------------------------------------------------

@@ -198,3 +198,28 @@ def test_eth_table_keeps_scene_rows_whose_runs_are_gone(tmp_path):
     write_table(tmp_path / "direct.md", "bitrap_gmm", "legacy", reports, "cmd a`, `cmd b")
     direct = (tmp_path / "direct.md").read_text().split("<!--", 1)[1]
     assert text.split("<!--", 1)[1] == direct
+
+
+def test_nll_figure_keeps_curves_whose_runs_are_gone(tmp_path):
+    import shutil
+
+    from bitrap.reproduce import nll_figures
+
+    def put(model: str, values: list[float]) -> None:
+        run = tmp_path / "runs" / "eth_ucy" / f"{model}-legacy" / "seed0" / "hotel"
+        run.mkdir(parents=True)
+        (run / "test_report.json").write_text(json.dumps({"ade": 0.1, "nll_per_step": values}))
+
+    figures = tmp_path / "figures"
+    put("bitrap_gmm", [-3.0, -2.0, 1.0])
+    assert nll_figures(tmp_path / "runs", "legacy", figures) == [figures / "nll_per_step_legacy_hotel.png"]
+    shutil.rmtree(tmp_path / "runs")
+    put("bitrap_np", [-2.5, -1.0, 2.0])
+    nll_figures(tmp_path / "runs", "legacy", figures)
+    kept = json.loads((figures / "nll_per_step_legacy_hotel.json").read_text())
+    assert kept == {"bitrap_gmm": [-3.0, -2.0, 1.0], "bitrap_np": [-2.5, -1.0, 2.0]}
+    assert (figures / "nll_per_step_legacy_hotel.png").stat().st_size > 0
+    assert not list(figures.glob("*eth*"))  # no runs of eth: no figure, no sidecar
+    (figures / "nll_per_step_legacy_hotel.json").write_text("{not json")
+    with pytest.raises(ValueError, match="nll_per_step_legacy_hotel.json: not valid JSON"):
+        nll_figures(tmp_path / "runs", "legacy", figures)
