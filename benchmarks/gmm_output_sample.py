@@ -11,7 +11,8 @@ The loss does not depend on it (training enumerates the components with their Ga
 re-scores saved runs: best-of-20 ADE / FDE on the validation split first, then on test, seed 0
 sampling. Each run's checkpoint was chosen on validation ADE with ``feedback`` sampling. Both
 readings start from one seeded generator, but ``fresh`` takes a fourth noise tensor per batch, so
-the two are paired on the first batch only; later batches also draw other components.
+the two are paired on the first batch only; later batches also draw other components. For box runs
+(JAAD, PIE) ADE / FDE are in pixels and each cell also gives box MSE 0.5 / 1.0 / 1.5 s, C-MSE, CF-MSE.
 
     BITRAP_DATA=../shared/data python benchmarks/gmm_output_sample.py RUN_DIR ... > benchmarks/gmm_output_sample.txt
 """
@@ -20,9 +21,9 @@ import sys
 import time
 
 from bitrap.checkpoint import load_model
-from bitrap.data import load_split
+from bitrap.data import BoxWindows, load_split
 from bitrap.evaluate import sample_futures
-from bitrap.metrics import ade_fde
+from bitrap.metrics import ade_fde, box_errors
 
 
 def main(runs: list[str]) -> None:
@@ -36,8 +37,13 @@ def main(runs: list[str]) -> None:
             cells = []
             for mode in ("feedback", "fresh"):
                 model.cfg.gmm_sample = mode
-                m = ade_fde(sample_futures(model, windows, 20, seed=0, precision=cfg.run.precision), windows.fut)
-                cells.append(f"{m['ade']:.3f} / {m['fde']:.3f}")
+                pred = sample_futures(model, windows, 20, seed=0, precision=cfg.run.precision)
+                m = ade_fde(pred, windows.fut)
+                cell = f"{m['ade']:.3f} / {m['fde']:.3f}"
+                if isinstance(windows, BoxWindows):
+                    b = box_errors(pred, windows.fut)
+                    cell += "; " + " / ".join(f"{b[k]:.0f}" for k in ("mse_15", "mse_30", "mse_45", "cmse", "cfmse"))
+                cells.append(cell)
             print(f"| {run} | {cfg.data.protocol} | {split} | {len(windows)} | {cells[0]} | {cells[1]} | "
                   f"{time.perf_counter() - t0:.0f} |", flush=True)
 
