@@ -24,6 +24,7 @@ from bitrap.checkpoint import load_model
 from bitrap.data import BoxWindows, load_split
 from bitrap.evaluate import sample_futures
 from bitrap.metrics import ade_fde, box_errors
+from bitrap.reproduce import BOX_KEYS
 
 
 def main(runs: list[str]) -> None:
@@ -42,7 +43,7 @@ def main(runs: list[str]) -> None:
                 cell = f"{m['ade']:.3f} / {m['fde']:.3f}"
                 if isinstance(windows, BoxWindows):
                     b = box_errors(pred, windows.fut)
-                    cell += "; " + " / ".join(f"{b[k]:.0f}" for k in ("mse_15", "mse_30", "mse_45", "cmse", "cfmse"))
+                    cell += "; " + " / ".join(f"{b[k]:.0f}" for k in BOX_KEYS)
                 cells.append(cell)
             print(f"| {run} | {cfg.data.protocol} | {split} | {len(windows)} | {cells[0]} | {cells[1]} | "
                   f"{time.perf_counter() - t0:.0f} |", flush=True)

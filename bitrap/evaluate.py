@@ -128,7 +128,7 @@ def evaluate_run(run_dir: str | os.PathLike, split: str = "test", samples: int =
                                        progress=progress))
         result.update(nll_stride=stride, nll_agents=len(scored))
     if report is not None:
-        _write_atomic(Path(report), json.dumps(result, indent=2))
+        write_text_atomic(Path(report), json.dumps(result, indent=2))
     if save_samples is not None:
         save_samples_npz(Path(save_samples), windows, pred)
     return result
@@ -189,7 +189,8 @@ def save_samples_npz(path: Path, windows: TrajWindows, pred: np.ndarray) -> None
     os.replace(tmp, path)
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file, so a crash never leaves half a file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from bitrap.config import load_config
 from bitrap.data.eth_ucy import SCENES
-from bitrap.evaluate import evaluate_run
+from bitrap.evaluate import evaluate_run, write_text_atomic
 from bitrap.train import fit
 
 log = logging.getLogger("bitrap.reproduce")
@@ -138,7 +138,7 @@ def nll_figures(out: Path, protocol: str, folder: Path) -> list[Path]:
                 found = True
         if found:
             curves = dict(sorted(curves.items()))
-            _write_text_atomic(stem.with_suffix(".json"), json.dumps(curves, indent=1) + "\n")
+            write_text_atomic(stem.with_suffix(".json"), json.dumps(curves, indent=1) + "\n")
             paths.append(plot_nll_curves(curves, stem.with_suffix(".png"),
                                          f"ETH-UCY {scene}, protocol {protocol}: KDE-NLL per step (seed 0)"))
     return paths
@@ -156,13 +156,6 @@ def _kept_curves(path: Path) -> dict[str, list[float]]:
             isinstance(v, list) and all(isinstance(x, (int, float)) for x in v) for v in curves.values()):
         raise ValueError(f"{path}: expected {{model: [per-step NLL, ...]}}; delete it to redraw from runs on disk")
     return curves
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def training_seconds(run_dir: Path) -> float:
@@ -330,7 +323,7 @@ def _write_section(path: Path, start: str, end: str, body: str) -> None:
     text = path.read_text() if path.exists() else "# Results\n"
     pattern = _section_pattern(start, end)
     text = pattern.sub(lambda _: body, text) if pattern.search(text) else text.rstrip() + "\n\n" + body + "\n"
-    _write_text_atomic(path, text)
+    write_text_atomic(path, text)
 
 
 # -- first-person view (JAAD, PIE): Table I ---------------------------------------------------------
