@@ -20,6 +20,7 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
+from bitrap.atomic import atomic_path
 from bitrap.config import Config
 from bitrap.models import BiTraP, BiTraPGMM, build_model
 
@@ -27,9 +28,8 @@ STAMP_KEY = "bitrap_save"
 
 
 def _atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    write(tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        write(tmp)
 
 
 def save_checkpoint(folder: Path, name: str, model: torch.nn.Module, cfg: Config, meta: dict,

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bitrap.atomic import atomic_path, write_text_atomic
 from bitrap.checkpoint import load_model
 from bitrap.config import Config
 from bitrap.data import BoxWindows, TrajWindows, load_split
@@ -174,24 +175,13 @@ def protocol_record(cfg: Config, meta: dict, checkpoint: str, windows: TrajWindo
 def save_samples_npz(path: Path, windows: TrajWindows, pred: np.ndarray) -> None:
     """obs (N, T_obs, D), gt (N, T, D), pred (N, K, T, D) world frame (metres, or pixel boxes
     x1, y1, x2, y2), plus per window file (video), agent_id (pedestrian id) and last observed frame."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.npz")
     if isinstance(windows, BoxWindows):
         ids = dict(file=windows.video.astype(str), agent_id=windows.ped_id.astype(str), frame=windows.frame)
     else:
         ids = dict(file=windows.file.astype(str), agent_id=windows.agent_id, frame=windows.frame)
     arrays = dict(obs=windows.obs, gt=windows.fut, pred=pred.astype(np.float32), **ids)
     # Written as the .npz zip by hand: np.savez's own first parameter is named 'file', like our field.
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         for key, value in arrays.items():
             with z.open(f"{key}.npy", "w") as f:
                 np.lib.format.write_array(f, np.asanyarray(value), allow_pickle=False)
-    os.replace(tmp, path)
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file, so a crash never leaves half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)

@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from bitrap.atomic import atomic_path
 from bitrap.checkpoint import load_model
 from bitrap.models import BiTraPGMM
 
@@ -70,10 +71,7 @@ def export_model(model: nn.Module, path: str | os.PathLike, t_obs: int = 8) -> P
     for n in names[1:]:
         dynamic[n] = {0: "batch", 1: "samples"}
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with torch.no_grad():
+    with atomic_path(path) as tmp, torch.no_grad():
         torch.onnx.export(_Exported(model), inputs, str(tmp), input_names=names, output_names=["goal", "traj"],
                           dynamic_axes=dynamic, opset_version=17, dynamo=False)
-    os.replace(tmp, path)
     return path

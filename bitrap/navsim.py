@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bitrap.atomic import write_text_atomic
 from bitrap.data.batch import TrajWindows
 from bitrap.kde import kernel_covariance
 
@@ -640,9 +641,7 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
                 break
     # Wall time of the whole command from loading the checkpoint: data, sampling, simulation, plots.
     result["seconds_total"] = round(time.perf_counter() - t_start, 1)
-    tmp = out / ".navsim.json.tmp"
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(out / "navsim.json")
+    write_text_atomic(out / "navsim.json", json.dumps(result, indent=2))
     return result
 
 
@@ -700,6 +699,4 @@ def write_table_row(path: Path, result: dict, command: str) -> None:
     rows.sort(key=lambda ln: ln.split("|")[1:5])
     body = "\n".join([TABLE_START, TABLE_HEAD, "|" + "---|" * (TABLE_HEAD.count("|") - 1), *rows, TABLE_END])
     text = pattern.sub(lambda _: body, text) if m else text.rstrip() + "\n\n" + body + "\n"
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    write_text_atomic(path, text)

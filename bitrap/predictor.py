@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bitrap.atomic import atomic_path
 from bitrap.checkpoint import load_model
 from bitrap.config import Config
 from bitrap.data.batch import TrajWindows
@@ -283,29 +284,27 @@ def write_predictions(result: PredictionResult, out: str | os.PathLike, tracks: 
     import pandas as pd
 
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    n, k, t, _ = result.futures.shape
-    tmp = out.with_name(f".{out.name}.tmp")
-    if out.suffix == ".npz":
-        with open(tmp, "wb") as f:
-            np.savez(f, futures=result.futures, goals=result.goals, agent_ids=np.asarray(result.agent_ids, str),
-                     dt=result.dt)
-    elif out.suffix == ".csv":
-        last = {}
-        if tracks is not None and fps is not None:
-            table = pd.read_csv(tracks)
-            last = table.groupby("agent")["frame"].max().to_dict()
-        step = result.dt * fps if fps else 1.0
-        agent = np.repeat(np.asarray(result.agent_ids, dtype=object), k * t)
-        base = np.array([last.get(a, 0) for a in result.agent_ids], dtype=float)
-        frame = (base[:, None, None] + step * np.arange(1, t + 1)[None, None, :]).repeat(k, 1).reshape(-1)
-        sample = np.tile(np.repeat(np.arange(k), t), n)
-        xy = result.futures.reshape(-1, 2)
-        pd.DataFrame({"frame": np.round(frame, 6), "agent": agent, "sample": sample, "x": xy[:, 0],
-                      "y": xy[:, 1]}).to_csv(tmp, index=False)
-    else:
+    if out.suffix not in (".npz", ".csv"):
         raise ValueError(f"--out {out}: expected a .csv or .npz file name")
-    os.replace(tmp, out)
+    n, k, t, _ = result.futures.shape
+    with atomic_path(out) as tmp:
+        if out.suffix == ".npz":
+            with open(tmp, "wb") as f:
+                np.savez(f, futures=result.futures, goals=result.goals, agent_ids=np.asarray(result.agent_ids, str),
+                         dt=result.dt)
+        else:  # .csv
+            last = {}
+            if tracks is not None and fps is not None:
+                table = pd.read_csv(tracks)
+                last = table.groupby("agent")["frame"].max().to_dict()
+            step = result.dt * fps if fps else 1.0
+            agent = np.repeat(np.asarray(result.agent_ids, dtype=object), k * t)
+            base = np.array([last.get(a, 0) for a in result.agent_ids], dtype=float)
+            frame = (base[:, None, None] + step * np.arange(1, t + 1)[None, None, :]).repeat(k, 1).reshape(-1)
+            sample = np.tile(np.repeat(np.arange(k), t), n)
+            xy = result.futures.reshape(-1, 2)
+            pd.DataFrame({"frame": np.round(frame, 6), "agent": agent, "sample": sample, "x": xy[:, 0],
+                          "y": xy[:, 1]}).to_csv(tmp, index=False)
     if plot is not None and n:
         if tracks is None:
             raise ValueError("plotting needs the observed tracks (tracks=...)")

@@ -14,9 +14,10 @@ import shlex
 import sys
 from pathlib import Path
 
+from bitrap.atomic import write_text_atomic
 from bitrap.config import load_config
 from bitrap.data.eth_ucy import SCENES
-from bitrap.evaluate import evaluate_run, write_text_atomic
+from bitrap.evaluate import evaluate_run
 from bitrap.train import fit
 
 log = logging.getLogger("bitrap.reproduce")

@@ -18,6 +18,8 @@ from pathlib import Path
 
 from safetensors.torch import save_file
 
+from bitrap.atomic import atomic_path, write_text_atomic
+
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 
 LICENCE_NOTE = (
@@ -63,10 +65,9 @@ def ship_run(run_dir: str | os.PathLike, name: str, out_dir: str | os.PathLike =
     weights = {k: (v.detach().half() if v.is_floating_point() else v.detach()).contiguous()
                for k, v in model.state_dict().items()}
     path = out_dir / f"{name}.safetensors"
-    tmp = path.with_name(f".{path.name}.tmp")
-    save_file(weights, str(tmp))
-    tmp.chmod(0o644)  # package data: readable by everyone
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        save_file(weights, str(tmp))
+        tmp.chmod(0o644)  # package data: readable by everyone
 
     # Re-measure on validation with the fp16 weights (a temporary sidecar makes the file loadable).
     train_cfg_cmd = trained_by or f"bitrap train {Path(run_dir) / 'config.yaml'} --out {run_dir}"
@@ -78,7 +79,7 @@ def ship_run(run_dir: str | os.PathLike, name: str, out_dir: str | os.PathLike =
             "val_fp32": _round(meta.get("val", {})), "licence": LICENCE_NOTE,
             "date": time.strftime("%Y-%m-%d")}
     side = {**{k: v for k, v in meta.items() if k != "save_stamp"}, "card": card}  # new weights, no stamp
-    path.with_suffix(".json").write_text(json.dumps(side, indent=2, default=float))
+    write_text_atomic(path.with_suffix(".json"), json.dumps(side, indent=2, default=float))
     half, _, _ = load_model(path)
     val = load_split(cfg.data, "val", cfg.run.seed)
     card["val_fp16"] = _round(ade_fde(sample_futures(half, val, cfg.run.eval_samples, seed=0), val.fut))
@@ -87,10 +88,8 @@ def ship_run(run_dir: str | os.PathLike, name: str, out_dir: str | os.PathLike =
     card["train_windows"] = len(load_split(cfg.data, "train", cfg.run.seed))
     card["val_files"] = list(val.meta.get("files", []))
     side["card"] = card
-    tmp = path.with_name(f".{name}.json.tmp")
-    tmp.write_text(json.dumps(side, indent=2, default=float))
-    os.replace(tmp, path.with_suffix(".json"))
-    (out_dir / f"{name}.md").write_text(model_card(card, cfg))
+    write_text_atomic(path.with_suffix(".json"), json.dumps(side, indent=2, default=float))
+    write_text_atomic(out_dir / f"{name}.md", model_card(card, cfg))
     return path
 
 
