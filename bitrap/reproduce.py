@@ -124,6 +124,8 @@ def nll_figures(out: Path, protocol: str, folder: Path) -> list[Path]:
 
     The curves are also kept in a JSON next to each PNG, so that a model whose run folder is gone
     (another machine, a pruned ``runs/``) keeps its line when the figure is redrawn, as its table row does.
+    Each model is drawn from seed 0; a model scored only on other seeds is drawn from its lowest seed,
+    labelled "model (seed N)", until a seed-0 curve replaces it.
     """
     from bitrap.plot import plot_nll_curves
 
@@ -132,17 +134,35 @@ def nll_figures(out: Path, protocol: str, folder: Path) -> list[Path]:
         stem = folder / f"nll_per_step_{protocol}_{scene}"
         curves = _kept_curves(stem.with_suffix(".json"))
         found = False
-        for report in sorted((out / "eth_ucy").glob(f"*-{protocol}/seed0/{scene}/test_report.json")):
-            r = json.loads(report.read_text())
-            if "nll_per_step" in r:
-                curves[report.parents[2].name.removesuffix(f"-{protocol}")] = [float(v) for v in r["nll_per_step"]]
-                found = True
+        for model, seed, values in _scored_curves(out, protocol, scene):
+            label = model if seed == 0 else f"{model} (seed {seed})"
+            if seed != 0 and model in curves:
+                continue  # a seed-0 curve, kept from an earlier call, stays the model's line
+            if seed == 0:
+                curves = {k: v for k, v in curves.items() if not k.startswith(f"{model} (seed ")}
+            curves[label] = values
+            found = True
         if found:
             curves = dict(sorted(curves.items()))
             write_text_atomic(stem.with_suffix(".json"), json.dumps(curves, indent=1) + "\n")
             paths.append(plot_nll_curves(curves, stem.with_suffix(".png"),
-                                         f"ETH-UCY {scene}, protocol {protocol}: KDE-NLL per step (seed 0)"))
+                                         f"ETH-UCY {scene}, protocol {protocol}: KDE-NLL per step"))
     return paths
+
+
+def _scored_curves(out: Path, protocol: str, scene: str) -> list[tuple[str, int, list[float]]]:
+    """(model, seed, per-step NLL) of each model scored with --nll on ``scene``: its lowest such seed."""
+    found: dict[str, tuple[int, list[float]]] = {}
+    for report in (out / "eth_ucy").glob(f"*-{protocol}/seed*/{scene}/test_report.json"):
+        model = report.parents[2].name.removesuffix(f"-{protocol}")
+        seed_name = report.parents[1].name.removeprefix("seed")
+        if not seed_name.isdigit():
+            continue
+        r = json.loads(report.read_text())
+        seed = int(seed_name)
+        if "nll_per_step" in r and (model not in found or seed < found[model][0]):
+            found[model] = (seed, [float(v) for v in r["nll_per_step"]])
+    return [(model, seed, values) for model, (seed, values) in sorted(found.items())]
 
 
 def _kept_curves(path: Path) -> dict[str, list[float]]:

@@ -205,8 +205,8 @@ def test_nll_figure_keeps_curves_whose_runs_are_gone(tmp_path):
 
     from bitrap.reproduce import nll_figures
 
-    def put(model: str, values: list[float]) -> None:
-        run = tmp_path / "runs" / "eth_ucy" / f"{model}-legacy" / "seed0" / "hotel"
+    def put(model: str, values: list[float], seed: int = 0) -> None:
+        run = tmp_path / "runs" / "eth_ucy" / f"{model}-legacy" / f"seed{seed}" / "hotel"
         run.mkdir(parents=True)
         (run / "test_report.json").write_text(json.dumps({"ade": 0.1, "nll_per_step": values}))
 
@@ -223,3 +223,23 @@ def test_nll_figure_keeps_curves_whose_runs_are_gone(tmp_path):
     (figures / "nll_per_step_legacy_hotel.json").write_text("{not json")
     with pytest.raises(ValueError, match="nll_per_step_legacy_hotel.json: not valid JSON"):
         nll_figures(tmp_path / "runs", "legacy", figures)
+
+
+def test_nll_figure_falls_back_to_the_lowest_seed(tmp_path):
+    from bitrap.reproduce import nll_figures
+
+    def put(model: str, values: list[float], seed: int) -> None:
+        run = tmp_path / "runs" / "eth_ucy" / f"{model}-legacy" / f"seed{seed}" / "zara1"
+        run.mkdir(parents=True)
+        (run / "test_report.json").write_text(json.dumps({"ade": 0.1, "nll_per_step": values}))
+
+    figures = tmp_path / "figures"
+    sidecar = figures / "nll_per_step_legacy_zara1.json"
+    put("bitrap_gmm_zdec", [1.0, 2.0], seed=2)
+    put("bitrap_gmm_zdec", [-1.0, 0.5], seed=1)
+    put("bitrap_np", [0.0, 3.0], seed=0)
+    nll_figures(tmp_path / "runs", "legacy", figures)
+    assert json.loads(sidecar.read_text()) == {"bitrap_gmm_zdec (seed 1)": [-1.0, 0.5], "bitrap_np": [0.0, 3.0]}
+    put("bitrap_gmm_zdec", [-2.0, 0.0], seed=0)  # seed 0 arrives: it replaces the seed-1 line
+    nll_figures(tmp_path / "runs", "legacy", figures)
+    assert json.loads(sidecar.read_text()) == {"bitrap_gmm_zdec": [-2.0, 0.0], "bitrap_np": [0.0, 3.0]}
