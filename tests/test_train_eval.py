@@ -1,6 +1,7 @@
 """End to end on the simulator: train, resume, evaluate, CLI."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -200,15 +201,20 @@ def test_eth_table_keeps_scene_rows_whose_runs_are_gone(tmp_path):
     assert text.split("<!--", 1)[1] == direct
 
 
+def _put_nll_report(runs: Path, model: str, scene: str, values: list[float], seed: int = 0) -> None:
+    """A legacy test report with a per-step NLL curve, where ``bitrap reproduce`` would write it."""
+    run = runs / "eth_ucy" / f"{model}-legacy" / f"seed{seed}" / scene
+    run.mkdir(parents=True)
+    (run / "test_report.json").write_text(json.dumps({"ade": 0.1, "nll_per_step": values}))
+
+
 def test_nll_figure_keeps_curves_whose_runs_are_gone(tmp_path):
     import shutil
 
     from bitrap.reproduce import nll_figures
 
-    def put(model: str, values: list[float], seed: int = 0) -> None:
-        run = tmp_path / "runs" / "eth_ucy" / f"{model}-legacy" / f"seed{seed}" / "hotel"
-        run.mkdir(parents=True)
-        (run / "test_report.json").write_text(json.dumps({"ade": 0.1, "nll_per_step": values}))
+    def put(model: str, values: list[float]) -> None:
+        _put_nll_report(tmp_path / "runs", model, "hotel", values)
 
     figures = tmp_path / "figures"
     put("bitrap_gmm", [-3.0, -2.0, 1.0])
@@ -229,9 +235,7 @@ def test_nll_figure_falls_back_to_the_lowest_seed(tmp_path):
     from bitrap.reproduce import nll_figures
 
     def put(model: str, values: list[float], seed: int) -> None:
-        run = tmp_path / "runs" / "eth_ucy" / f"{model}-legacy" / f"seed{seed}" / "zara1"
-        run.mkdir(parents=True)
-        (run / "test_report.json").write_text(json.dumps({"ade": 0.1, "nll_per_step": values}))
+        _put_nll_report(tmp_path / "runs", model, "zara1", values, seed)
 
     figures = tmp_path / "figures"
     sidecar = figures / "nll_per_step_legacy_zara1.json"
