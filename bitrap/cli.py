@@ -81,6 +81,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     r.add_argument("--max-epochs", type=int)
     r.add_argument("--results", default="docs/results.md", help="results document to update")
+    r.add_argument("--figures", help="eth_ucy with --nll: folder for the per-step KDE-NLL figures "
+                   "(default: figures/ next to --results)")
     r.add_argument("--device", default="auto")
     r.add_argument("--no-progress", action="store_true")
 
@@ -220,7 +222,8 @@ def _reproduce(a) -> int:
 
         unused = [opt for opt, given in (("--protocol", a.protocol != "honest"),
                                          ("--scenes", a.scenes != "eth,hotel,univ,zara1,zara2"),
-                                         ("--nll-precision", a.nll_precision is not None)) if given]
+                                         ("--nll-precision", a.nll_precision is not None),
+                                         ("--figures", a.figures is not None)) if given]
         if unused:
             raise ValueError(f"{', '.join(unused)}: only for eth_ucy, not {a.benchmark}")
 
@@ -229,7 +232,8 @@ def _reproduce(a) -> int:
     else:
         reproduce_eth_ucy(a.model, a.protocol, seeds, a.out, a.config, overrides, tuple(a.scenes.split(",")),
                           a.results, a.device, command, progress=not a.no_progress, nll=a.nll,
-                          nll_max_agents=a.nll_max_agents, nll_precision=a.nll_precision)
+                          nll_max_agents=a.nll_max_agents, nll_precision=a.nll_precision,
+                          figures=a.figures)
     print(f"table written to {a.results}")
     return 0
 

@@ -53,7 +53,8 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
                       overrides: list[str] | None = None, scenes: tuple[str, ...] = SCENES,
                       results: str | Path | None = "docs/results.md", device: str = "auto",
                       command: str | None = None, progress: bool = True, nll: bool = False,
-                      nll_max_agents: int | None = None, nll_precision: str | None = None) -> list[dict]:
+                      nll_max_agents: int | None = None, nll_precision: str | None = None,
+                      figures: str | Path | None = None) -> list[dict]:
     """Train + evaluate a setting on each leave-one-out scene; returns one row per (seed, scene).
 
     ``model`` names the setting: the config ``configs/eth_ucy/<model>.yaml`` (its ``model.variant``
@@ -61,6 +62,8 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
     ``nll`` adds KDE-NLL (2000 samples) to each scene's report, on every n-th test window where
     the scene has more than ``nll_max_agents`` (see :func:`bitrap.evaluate.evaluate_run`), sampled
     in ``nll_precision`` (default: the run's; best-of-20 always uses the run's precision).
+    With ``nll``, the per-step figures (:func:`nll_figures`) go to ``figures``, by default the folder
+    ``figures/`` next to ``results``; none are drawn when both are None.
     """
     config = Path(config) if config else Path("configs/eth_ucy") / f"{model}.yaml"
     command = command or "bitrap reproduce eth_ucy " + shlex.join(
@@ -96,8 +99,8 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
                 print(f"{model} {protocol} seed {seed} {scene}: ADE {report['ade']:.3f} FDE {report['fde']:.3f} "
                       f"(constant velocity {report['constant_velocity']['ade']:.3f}/"
                       f"{report['constant_velocity']['fde']:.3f})", file=sys.stderr)
-    if nll and results is not None:
-        nll_figures(Path(out), protocol, Path(results).parent / "figures")
+    if nll and (figures is not None or results is not None):
+        nll_figures(Path(out), protocol, Path(figures) if figures is not None else Path(results).parent / "figures")
     if results is not None:
         # The table shows every scene of these seeds that has a report, also from earlier invocations.
         table_rows = []

@@ -111,6 +111,8 @@ def test_cli_train_eval(tmp_path, tiny_overrides, capsys):
     assert "--out DIR is required" in capsys.readouterr().err
     assert main(["reproduce", "jaad", "--protocol", "legacy", "--out", str(tmp_path / "r")]) == 2
     assert "--protocol: only for eth_ucy" in capsys.readouterr().err
+    assert main(["reproduce", "jaad", "--figures", str(tmp_path / "f"), "--out", str(tmp_path / "r")]) == 2
+    assert "--figures: only for eth_ucy" in capsys.readouterr().err
 
 
 def test_cli_legacy_protocol_is_kept_by_eval(tmp_path, tiny_overrides):
@@ -141,8 +143,11 @@ def test_reproduce_adds_nll_in_its_own_precision_and_writes_the_table(tmp_path, 
     (row,) = reproduce_eth_ucy(**kw)
     assert {"anll", "fnll", "nll_per_step"} <= set(row) and row["nll_agents"] <= 20
     assert "| hotel | 0 |" in results.read_text() and "ANLL" in results.read_text()
-    (again,) = reproduce_eth_ucy(**kw)  # resumes: nothing retrained, the same report
+    assert (tmp_path / "figures" / "nll_per_step_honest_hotel.json").exists()  # next to the results file
+    (again,) = reproduce_eth_ucy(**kw, figures=tmp_path / "elsewhere")  # resumes: nothing retrained
     assert again["ade"] == row["ade"] and again["anll"] == row["anll"]
+    curve = json.loads((tmp_path / "elsewhere" / "nll_per_step_honest_hotel.json").read_text())
+    assert curve == {"bitrap_np": row["nll_per_step"]}
 
 
 def test_min_steps_lengthens_short_epochs_and_max_epochs_cancels_it(tmp_path, tiny_overrides, capsys):
