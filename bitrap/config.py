@@ -60,7 +60,9 @@ class ModelConfig:
     backward_context: bool = False  # NP only: add a per-agent projection of the forward decoder's state
     # at each step to the backward GRU's input at that step (computed once per agent), so that a narrow
     # backward GRU sees the wide agent context along the whole rollout; not in the paper
-    dropout: float = 0.25
+    dropout: float = 0.25  # on the recognition net's encoding of the true future (official)
+    encoder_dropout: float = 0.0  # on the encoder's agent state h in training; the official code applies
+    # its DROPOUT (0.25 in the ETH configs) there too. 0 keeps the models trained before this option
     k_train: int = 20  # latent samples per agent in the best-of-many training loss
     best_of_many: str = "goal"  # goal: the sample nearest the true goal scores goal and path (official);
     # separate: minimum goal error and minimum path error taken independently (the paper's equation)

@@ -140,6 +140,7 @@ def most_likely_paths(model: BiTraPGMM, windows: TrajWindows, device: torch.devi
                       batch_size: int = 256) -> np.ndarray:
     """GMM most-likely futures (highest-weight component, means): (N, 1, T, D) world frame
     (metres, or pixel boxes for first-person data)."""
+    model.eval()
     out = []
     for s in range(0, len(windows), batch_size):
         b = windows.batch(slice(s, s + batch_size), device)

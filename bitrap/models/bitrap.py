@@ -51,7 +51,7 @@ class BiTraP(nn.Module):
         self.cfg, self.horizon = cfg, horizon
         self.stochastic = cfg.variant != "bitrap_d"
         h = cfg.hidden
-        self.encoder = Encoder(cfg.input_dim, h)
+        self.encoder = Encoder(cfg.input_dim, h, cfg.encoder_dropout)
         if self.stochastic:
             self.future_encoder = FutureEncoder(cfg.output_dim, h, cfg.future_hidden, cfg.dropout)
             self.latent = GaussianLatent(h, 2 * cfg.future_hidden, cfg.latent, cfg.mlp)

@@ -87,7 +87,7 @@ class BiTraPGMM(nn.Module):
         if not cfg.log_sigma_min < G.LOG_SIGMA_MAX:
             raise ValueError(f"model.log_sigma_min={cfg.log_sigma_min}: must be below the ceiling {G.LOG_SIGMA_MAX}")
         self.d, self.params = cfg.output_dim, 5 * (cfg.output_dim // 2)
-        self.encoder = Encoder(cfg.input_dim, h)
+        self.encoder = Encoder(cfg.input_dim, h, cfg.encoder_dropout)
         self.future_encoder = FutureEncoder(cfg.output_dim, h, cfg.future_hidden, cfg.dropout)
         self.prior = mlp([h, *cfg.mlp, c])
         self.posterior = mlp([h + 2 * cfg.future_hidden, *cfg.mlp, c])

@@ -49,19 +49,21 @@ def uniform_noise(*size: int, generator: torch.Generator | None = None) -> Tenso
 
 
 class Encoder(nn.Module):
-    """Observed features -> agent state: Linear + ReLU, then a GRU over the valid steps.
+    """Observed features -> agent state: Linear + ReLU, then a GRU over the valid steps, then
+    dropout on the state (training only; p = 0 leaves it out).
 
     x: (B, T_obs, D) left-padded, obs_len: (B,) -> h: (B, H)
     """
 
-    def __init__(self, input_dim: int, hidden: int):
+    def __init__(self, input_dim: int, hidden: int, dropout: float = 0.0):
         super().__init__()
         self.embed = nn.Linear(input_dim, hidden)
         self.gru = nn.GRU(hidden, hidden, batch_first=True)
+        self.dropout = nn.Dropout(dropout)
 
     def forward(self, x: Tensor, obs_len: Tensor) -> Tensor:
         """x (B, T_obs, D) left-padded, obs_len (B,) -> h (B, H)."""
-        return final_state(self.gru, F.relu(self.embed(x)), obs_len)[0]
+        return self.dropout(final_state(self.gru, F.relu(self.embed(x)), obs_len)[0])
 
 
 def final_state(rnn: nn.RNNBase, e: Tensor, obs_len: Tensor):

@@ -282,3 +282,30 @@ def test_backward_context_is_refused_outside_bitrap_np(variant):
     with pytest.raises(ConfigError, match="model.backward_context"):
         cfg.validate()
 
+
+
+@pytest.mark.parametrize("variant", [v for v in VARIANTS if v != "lstm"])
+def test_encoder_dropout_acts_in_training_only(variant):
+    cfg = small_cfg(variant)
+    plain = build_model(cfg.model)
+    cfg.model.encoder_dropout = 0.5
+    dropped = build_model(cfg.model)
+    # Dropout has no weights: checkpoints load either way.
+    assert dropped.state_dict().keys() == plain.state_dict().keys()
+    dropped.load_state_dict(plain.state_dict())
+    batch = random_batch(64, full=True)
+    dropped.train()
+    torch.manual_seed(0)
+    h = dropped.encoder(batch.x, batch.obs_len)
+    ref = plain.encoder(batch.x, batch.obs_len)
+    zeroed = h == 0
+    assert 0.3 < zeroed.float().mean() < 0.7
+    torch.testing.assert_close(h[~zeroed], 2 * ref[~zeroed])  # kept units scaled by 1 / (1 - p)
+    dropped.eval()
+    plain.eval()
+    with torch.no_grad():
+        torch.manual_seed(1)
+        a = dropped(batch.x, batch.obs_len, samples=3).traj
+        torch.manual_seed(1)
+        b = plain(batch.x, batch.obs_len, samples=3).traj
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
