@@ -88,6 +88,8 @@ class ModelConfig:
     # velocities are O(1) (1 on ETH-UCY: metres; JAAD: 0.01 image fractions, ~19 px across)
     goal_log_prob_max: float = 6.0  # GMM only: the goal log-likelihood is clamped at most this (official
     # code: 6 for 2-d metres; 4-d boxes in image fractions exceed it once the goal sigmas are < ~100 px)
+    traj_log_prob_max: float | None = None  # GMM only: clamp each step's forward and backward position
+    # log-likelihood at most this (the official code clamps them at 6, as the goal's); None: no clamp
 
 
 @dataclass
@@ -197,6 +199,10 @@ class Config:
              self.model.backward_cond, f"false for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (not self.model.backward_context or self.model.variant == "bitrap_np", "model.backward_context",
              self.model.backward_context, f"false for model.variant={self.model.variant!r} (bitrap_np only)"),
+            (0.0 <= self.model.encoder_dropout < 1.0, "model.encoder_dropout", self.model.encoder_dropout,
+             "0 <= p < 1"),
+            (self.model.traj_log_prob_max is None or self.model.variant == "bitrap_gmm", "model.traj_log_prob_max",
+             self.model.traj_log_prob_max, f"null for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (self.distill.samples > 0, "distill.samples", self.distill.samples, "> 0"),
             (self.distill.weight >= 0, "distill.weight", self.distill.weight, ">= 0"),
             (not self.distill.teacher or self.model.variant in ("bitrap_np", "trap_np"), "distill.teacher",

@@ -245,6 +245,11 @@ class BiTraPGMM(nn.Module):
         return m.pos_mu[torch.arange(len(best)), best]
 
     # -- training ------------------------------------------------------------------------------
+    def _clamp_steps(self, log_prob: Tensor) -> Tensor:
+        """Per-step log-likelihoods (B, T) clamped at most ``traj_log_prob_max`` when it is set."""
+        cap = self.cfg.traj_log_prob_max
+        return log_prob if cap is None else log_prob.clamp(max=cap)
+
     def loss(self, batch: TrajBatch, step: int, optim: OptimConfig) -> dict[str, Tensor]:
         """Goal NLL + forward NLL + backward NLL + KL term - MI (PROTOCOLS "BiTraP-GMM")."""
         h = self.encoder(batch.x, batch.obs_len)
@@ -256,7 +261,7 @@ class BiTraPGMM(nn.Module):
         m = self._mixture(h, log_q, batch.dt, sample_feedback=True)
         goal_lp = G.mixture_log_prob_blocks(y[:, -1], log_q, m.goal_mu, m.goal_cov)
         goal_lp = goal_lp.clamp(max=self.cfg.goal_log_prob_max)
-        fwd_nll = -G.mixture_log_prob_blocks(y, log_q, m.pos_mu, m.pos_cov).sum(-1)  # (B,)
+        fwd_nll = -self._clamp_steps(G.mixture_log_prob_blocks(y, log_q, m.pos_mu, m.pos_cov)).sum(-1)  # (B,)
         out = {"goal_nll": -goal_lp.mean(), "fwd_nll": fwd_nll.mean()}
         total = out["goal_nll"] + out["fwd_nll"]
         if self.cfg.bi_loss:
@@ -267,7 +272,7 @@ class BiTraPGMM(nn.Module):
             pos_b = y[:, None, -1:] - batch.dt * rev_mu  # (B, C, T, D): index t -> position t-1
             cov_b = batch.dt**2 * rev_cov
             target = torch.cat([torch.zeros_like(y[:, :1]), y[:, :-1]], dim=1)
-            bwd_nll = -G.mixture_log_prob_blocks(target, log_q, pos_b, cov_b).sum(-1)
+            bwd_nll = -self._clamp_steps(G.mixture_log_prob_blocks(target, log_q, pos_b, cov_b)).sum(-1)
             out["bwd_nll"] = bwd_nll.mean()
             total = total + out["bwd_nll"]
         q = log_q.exp()

@@ -309,3 +309,13 @@ def test_encoder_dropout_acts_in_training_only(variant):
         torch.manual_seed(1)
         b = plain(batch.x, batch.obs_len, samples=3).traj
     torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("p", [-0.1, 1.0])
+def test_encoder_dropout_out_of_range_is_refused(p):
+    from bitrap.config import ConfigError
+
+    cfg = Config()
+    cfg.model.encoder_dropout = p
+    with pytest.raises(ConfigError, match="model.encoder_dropout"):
+        cfg.validate()

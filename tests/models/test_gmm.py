@@ -165,6 +165,22 @@ def test_sigma_floor_and_goal_clamp_come_from_the_config():
         small_gmm(log_sigma_min=5.0)
 
 
+def test_traj_log_prob_cap_clamps_each_step_of_both_directions():
+    """model.traj_log_prob_max caps every step's forward and backward log-likelihood; None leaves them."""
+    bt = batch()
+    out = {}
+    for cap in (None, 1e6, -1e6):
+        cfg, model = small_gmm(traj_log_prob_max=cap)
+        torch.manual_seed(0)
+        out[cap] = model.loss(bt, 0, cfg.optim)
+    for k in ("fwd_nll", "bwd_nll", "goal_nll"):  # a cap above every value changes nothing
+        torch.testing.assert_close(out[1e6][k], out[None][k])
+    t = bt.y.shape[1]
+    assert float(out[-1e6]["fwd_nll"]) == pytest.approx(t * 1e6)  # every step clamped
+    assert float(out[-1e6]["bwd_nll"]) == pytest.approx(t * 1e6)
+    torch.testing.assert_close(out[-1e6]["goal_nll"], out[None]["goal_nll"])  # the goal has its own cap
+
+
 def test_output_unit_rescales_the_mixture_and_nothing_else():
     """With output_unit u, the same weights predict u times the paths for targets u times as large."""
     cfg, one = small_gmm()
@@ -247,13 +263,13 @@ def test_component_conditioning_sampled_mean_path_equals_the_mixture_and_learns(
 
 
 @pytest.mark.parametrize("key, value", [("backward_cond", True), ("forward_z", True), ("mi_on", "both"),
-                                        ("gmm_sample", "mean")])
+                                        ("gmm_sample", "mean"), ("traj_log_prob_max", 6.0)])
 def test_gmm_only_keys_are_checked(key, value):
     from bitrap.config import ConfigError
 
     cfg = Config()
     setattr(cfg.model, key, value)
-    if key in ("backward_cond", "forward_z"):
+    if key in ("backward_cond", "forward_z", "traj_log_prob_max"):
         cfg.model.variant = "bitrap_np"
     with pytest.raises(ConfigError, match=f"model.{key}"):
         cfg.validate()
