@@ -88,6 +88,10 @@ class ModelConfig:
     # velocities are O(1) (1 on ETH-UCY: metres; JAAD: 0.01 image fractions, ~19 px across)
     goal_log_prob_max: float = 6.0  # GMM only: the goal log-likelihood is clamped at most this (official
     # code: 6 for 2-d metres; 4-d boxes in image fractions exceed it once the goal sigmas are < ~100 px)
+    logit_center: bool = False  # GMM only: subtract each agent's mean logit before the |logit| clip
+    # (the official code); False: clip the raw logits
+    test_logit_clip: bool = True  # GMM only: clip the prior's logits at optim.zclip_max when predicting;
+    # False: unclipped when predicting (the official code clips in training only)
     traj_log_prob_max: float | None = None  # GMM only: clamp each step's forward and backward position
     # log-likelihood at most this (the official code clamps them at 6, as the goal's); None: no clamp
 
@@ -201,6 +205,10 @@ class Config:
              self.model.backward_context, f"false for model.variant={self.model.variant!r} (bitrap_np only)"),
             (0.0 <= self.model.encoder_dropout < 1.0, "model.encoder_dropout", self.model.encoder_dropout,
              "0 <= p < 1"),
+            (not self.model.logit_center or self.model.variant == "bitrap_gmm", "model.logit_center",
+             self.model.logit_center, f"false for model.variant={self.model.variant!r} (bitrap_gmm only)"),
+            (self.model.test_logit_clip or self.model.variant == "bitrap_gmm", "model.test_logit_clip",
+             self.model.test_logit_clip, f"true for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (self.model.traj_log_prob_max is None or self.model.variant == "bitrap_gmm", "model.traj_log_prob_max",
              self.model.traj_log_prob_max, f"null for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (self.distill.samples > 0, "distill.samples", self.distill.samples, "> 0"),

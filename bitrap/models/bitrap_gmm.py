@@ -176,8 +176,17 @@ class BiTraPGMM(nn.Module):
         return Mixture(log_pi, goal_mu, goal_cov, vel_mu, vel_cov,
                        pos_mu=dt * vel_mu.cumsum(2), pos_cov=dt**2 * vel_cov.cumsum(2))
 
-    def _log_pi(self, logits: Tensor, clip: float) -> Tensor:
-        return F.log_softmax(logits.float().clamp(-clip, clip), dim=-1)
+    def _log_pi(self, logits: Tensor, clip: float | None) -> Tensor:
+        """Log mixture weights (B, C) from logits (B, C), |logit| clipped at ``clip`` (None: not)."""
+        logits = logits.float()
+        if self.cfg.logit_center:
+            logits = logits - logits.mean(-1, keepdim=True)
+        if clip is not None:
+            logits = logits.clamp(-clip, clip)
+        return F.log_softmax(logits, dim=-1)
+
+    def _predict_clip(self) -> float | None:
+        return zclip(None, self.optim_defaults) if self.cfg.test_logit_clip else None
 
     # -- inference -----------------------------------------------------------------------------
     def forward(self, x: Tensor, obs_len: Tensor, noise: tuple[Tensor, Tensor, Tensor] | None = None,
@@ -201,7 +210,7 @@ class BiTraPGMM(nn.Module):
                              f"takes {3 + fresh} (u, eps_goal, eps_vel{', eps_out' if fresh else ''})")
         u, eps_goal, eps_vel, *eps_out = (n.to(dev) for n in noise)
         k = u.shape[1]
-        log_pi = self._log_pi(self.prior(h), zclip(None, self.optim_defaults))  # (B, C)
+        log_pi = self._log_pi(self.prior(h), self._predict_clip())  # (B, C)
         cdf = log_pi.exp().cumsum(-1)  # (B, C)
         comp = (u[..., None] > cdf[:, None, :]).sum(-1).clamp(max=self.cfg.components - 1)  # (B, K)
         cond_c = self._cond(h)  # (B, C, H + C)
@@ -225,7 +234,7 @@ class BiTraPGMM(nn.Module):
         """The prior mixture with mean feedback: weights, goal and position Gaussians per component
         (model units)."""
         h = self.encoder(x, obs_len)
-        log_pi = self._log_pi(self.prior(h), zclip(None, self.optim_defaults))
+        log_pi = self._log_pi(self.prior(h), self._predict_clip())
         m = self._mixture(h, log_pi, self.dt, sample_feedback=False)
         u = self.cfg.output_unit
         return Mixture(m.log_pi, u * m.goal_mu, u**2 * m.goal_cov, u * m.vel_mu, u**2 * m.vel_cov,

@@ -181,6 +181,24 @@ def test_traj_log_prob_cap_clamps_each_step_of_both_directions():
     torch.testing.assert_close(out[-1e6]["goal_nll"], out[None]["goal_nll"])  # the goal has its own cap
 
 
+def test_logit_centering_and_the_predict_time_clip():
+    """logit_center: a shift of every logit changes nothing; without it the clip flattens shifted
+    logits. test_logit_clip=False lets the prior's weights spread beyond the training clip."""
+    logits = torch.tensor([[8.0, 0.0, -1.0, 2.0]])
+    _, raw = small_gmm()
+    _, centred = small_gmm(logit_center=True)
+    torch.testing.assert_close(centred._log_pi(logits + 100.0, 5.0), centred._log_pi(logits, 5.0))
+    torch.testing.assert_close(raw._log_pi(logits + 100.0, 5.0).exp(), torch.full((1, 4), 0.25))
+    assert raw._log_pi(logits, None).exp()[0, 0] > raw._log_pi(logits, 5.0).exp()[0, 0]
+    bt = batch()
+    for flag, clip in ((True, 5.0), (False, None)):
+        _, model = small_gmm(test_logit_clip=flag)
+        model.prior = FixedLogits(logits.expand(len(bt.x), -1) * 3)
+        with torch.no_grad():
+            got = model.mixture(bt.x, bt.obs_len).log_pi
+        torch.testing.assert_close(got, model._log_pi(logits.expand(len(bt.x), -1) * 3, clip))
+
+
 def test_output_unit_rescales_the_mixture_and_nothing_else():
     """With output_unit u, the same weights predict u times the paths for targets u times as large."""
     cfg, one = small_gmm()
@@ -263,13 +281,14 @@ def test_component_conditioning_sampled_mean_path_equals_the_mixture_and_learns(
 
 
 @pytest.mark.parametrize("key, value", [("backward_cond", True), ("forward_z", True), ("mi_on", "both"),
-                                        ("gmm_sample", "mean"), ("traj_log_prob_max", 6.0)])
+                                        ("gmm_sample", "mean"), ("traj_log_prob_max", 6.0),
+                                        ("logit_center", True), ("test_logit_clip", False)])
 def test_gmm_only_keys_are_checked(key, value):
     from bitrap.config import ConfigError
 
     cfg = Config()
     setattr(cfg.model, key, value)
-    if key in ("backward_cond", "forward_z", "traj_log_prob_max"):
+    if key in ("backward_cond", "forward_z", "traj_log_prob_max", "logit_center", "test_logit_clip"):
         cfg.model.variant = "bitrap_np"
     with pytest.raises(ConfigError, match=f"model.{key}"):
         cfg.validate()
