@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import uuid
 from pathlib import Path
 
@@ -25,6 +26,19 @@ from bitrap.config import Config
 from bitrap.models import BiTraP, BiTraPGMM, build_model
 
 STAMP_KEY = "bitrap_save"
+_EPOCH_NAME = re.compile(r"epoch_\d{3,}")
+
+
+def epoch_checkpoint_name(epoch: int) -> str:
+    """Name of the per-epoch checkpoint kept under ``run.keep_epochs`` (``epoch_007`` for epoch 7)."""
+    return f"epoch_{epoch:03d}"
+
+
+def checkpoint_name(name: str) -> str:
+    """``name`` if it names a checkpoint a run can hold (best, last, epoch_NNN); else ValueError."""
+    if name in ("best", "last") or _EPOCH_NAME.fullmatch(name):
+        return name
+    raise ValueError(f"checkpoint {name!r}: expected best, last or epoch_NNN (kept with run.keep_epochs=true)")
 
 
 def _atomic(path: Path, write) -> None:

@@ -25,6 +25,15 @@ EXAMPLES = {
 }
 
 
+def _checkpoint_arg(name: str) -> str:
+    from bitrap.checkpoint import checkpoint_name
+
+    try:
+        return checkpoint_name(name)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bitrap", description="BiTraP trajectory prediction (Yao et al., RA-L 2021)")
     sub = p.add_subparsers(dest="verb", required=True)
@@ -49,7 +58,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--split", default="test", choices=["train", "val", "test"])
     e.add_argument("--samples", type=int, default=20)
     e.add_argument("--seed", type=int, default=0, help="sampling seed (stored in the report)")
-    e.add_argument("--checkpoint", default="best", choices=["best", "last"])
+    e.add_argument("--checkpoint", default="best", type=_checkpoint_arg,
+                   help="best (chosen on validation), last, or epoch_NNN (runs trained with run.keep_epochs=true)")
     e.add_argument("--report", help="write the metrics JSON here")
     e.add_argument("--save-samples", help="write obs/gt/pred (world frame) to this .npz")
     e.add_argument("--nll", action="store_true", help="also KDE-NLL (anll, fnll, per step) from --nll-samples")

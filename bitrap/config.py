@@ -125,6 +125,8 @@ class RunConfig:
     select_metric: str = "ade"  # validation metric that picks the best checkpoint: ade | fde
     threads: int = 0  # torch CPU threads; 0 = torch's default
     max_steps: int = 0  # stop after this many optimiser steps (0 = run all epochs); for smoke runs
+    keep_epochs: bool = False  # also keep each epoch's weights as checkpoints/epoch_NNN, for diagnostics
+    # such as benchmarks/selection_gap.py; ``best`` is still chosen on validation alone
 
 
 @dataclass

@@ -152,7 +152,8 @@ def protocol_record(cfg: Config, meta: dict, checkpoint: str, windows: TrajWindo
     """What a reader needs to know to trust a number: features, history rule, data, checkpoint."""
     why = {"best": f"lowest validation {cfg.run.select_metric.upper()} over epochs "
                    f"(epoch {meta.get('epoch')}, val {meta.get('val', {})})",
-           "last": f"last epoch ({meta.get('epoch')})"}.get(checkpoint, checkpoint)
+           "last": f"last epoch ({meta.get('epoch')})"}.get(
+        checkpoint, f"epoch {meta.get('epoch')}, kept by run.keep_epochs (a fixed epoch, not a selection)")
     if isinstance(windows, BoxWindows):
         features = "boxes as centre/size divided by the image size (1920 x 1080); outputs back to pixels"
         history = (f"{cfg.data.t_obs} observed + {cfg.data.t_fut} future frames, windows "

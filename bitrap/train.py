@@ -21,7 +21,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from bitrap.checkpoint import load_optimizer_state, read_meta, resolve_checkpoint, save_checkpoint
+from bitrap.checkpoint import (
+    epoch_checkpoint_name,
+    load_optimizer_state,
+    read_meta,
+    resolve_checkpoint,
+    save_checkpoint,
+)
 from bitrap.config import Config, ConfigError, OptimConfig, save_config
 from bitrap.data import TrajWindows, load_split
 from bitrap.device import autocast, resolve_device
@@ -34,7 +40,8 @@ log = logging.getLogger("bitrap.train")
 
 ROTATION_ANGLES = 24  # training rotations are multiples of 360/24 = 15 degrees (PROTOCOLS.md)
 # Keys that may differ between a run and its --resume (everything else must match the saved config).
-RESUMABLE_CHANGES = {"optim.epochs", "optim.min_steps", "run.device", "run.threads", "data.root", "run.max_steps"}
+RESUMABLE_CHANGES = {"optim.epochs", "optim.min_steps", "run.device", "run.threads", "data.root", "run.max_steps",
+                     "run.keep_epochs"}
 
 
 @dataclass
@@ -258,6 +265,8 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
                 save_checkpoint(ckpt_dir, "best", model, cfg, {**meta, "selected_on": f"val_{cfg.run.select_metric}"})
             save_checkpoint(ckpt_dir, "last", model, cfg, {**meta, "best_val": best_val, "best_epoch": best_epoch},
                             optimizer)
+            if cfg.run.keep_epochs:
+                save_checkpoint(ckpt_dir, epoch_checkpoint_name(epoch), model, cfg, meta)
             with open(run_dir / "metrics.jsonl", "a") as f:
                 f.write(json.dumps(record) + "\n")
         if world > 1:

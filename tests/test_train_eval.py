@@ -28,6 +28,24 @@ def test_run_directory_contents(tmp_path, tiny_overrides):
         fit(cfg, run, progress=False)
 
 
+def test_keep_epochs_keeps_each_epoch_and_best_is_one_of_them(tmp_path, tiny_overrides):
+    run = tmp_path / "run"
+    fit(load_config(None, [*tiny_overrides, "run.keep_epochs=true"]), run, progress=False)
+    kept = sorted(p.name for p in (run / "checkpoints").glob("epoch_*.safetensors"))
+    assert kept == ["epoch_000.safetensors", "epoch_001.safetensors"]
+    best = load_file(str(run / "checkpoints/best.safetensors"))
+    best_epoch = json.loads((run / "checkpoints/best.json").read_text())["epoch"]
+    same = load_file(str(run / f"checkpoints/epoch_{best_epoch:03d}.safetensors"))
+    for k in best:
+        np.testing.assert_array_equal(best[k].numpy(), same[k].numpy(), err_msg=k)
+    rep = evaluate_run(run, "val", samples=5, checkpoint="epoch_001", device="cpu", progress=False)
+    assert rep["protocol"]["checkpoint"] == "epoch_001"
+    with pytest.raises(SystemExit):
+        main(["eval", str(run), "--checkpoint", "epoch1"])
+    with pytest.raises(FileNotFoundError, match="epoch_005"):
+        evaluate_run(run, "val", samples=5, checkpoint="epoch_005", device="cpu", progress=False)
+
+
 def test_resume_continues_exactly(tmp_path, tiny_overrides):
     cfg = load_config(None, [*tiny_overrides, "optim.epochs=3"])
     fit(cfg, tmp_path / "straight", progress=False)
