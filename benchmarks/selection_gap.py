@@ -77,12 +77,11 @@ def main(root: str) -> None:
               f"{f['epoch']}: {f['test_ade']:.3f} / {f['test_fde']:.3f} | "
               f"{c['test_ade'] - a['test_ade']:.3f} / {c['test_fde'] - f['test_fde']:.3f} | {sa:.3f} / {sf:.3f}")
     if summary:
-        n = len(summary)
-        print(f"average ({n} scenes) | {sum(s[1]['test_ade'] for s in summary) / n:.3f} / "
-              f"{sum(s[1]['test_fde'] for s in summary) / n:.3f} | {sum(s[2]['test_ade'] for s in summary) / n:.3f} / "
-              f"{sum(s[2]['test_fde'] for s in summary) / n:.3f} | {sum(s[3]['test_ade'] for s in summary) / n:.3f} / "
-              f"{sum(s[3]['test_fde'] for s in summary) / n:.3f}")
+        def mean(column: int, key: str) -> float:
+            return sum(row[column][key] for row in summary) / len(summary)
 
+        print(f"average ({len(summary)} scenes) | " + " | ".join(
+            f"{mean(c, 'test_ade'):.3f} / {mean(c, 'test_fde'):.3f}" for c in (1, 2, 3)))
 
 if __name__ == "__main__":
     if len(sys.argv) != 2:
