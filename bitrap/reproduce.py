@@ -11,6 +11,7 @@ import json
 import logging
 import re
 import shlex
+import statistics
 import sys
 from pathlib import Path
 
@@ -253,7 +254,44 @@ def table_markdown(model: str, protocol: str, rows: list[dict], command: str) ->
                for r in rows if r.get("nll_stride", 1) > 1]
     if strided:
         lines += ["", "\\* NLL on a regular subsample of the test windows: " + "; ".join(dict.fromkeys(strided)) + "."]
-    return "\n".join(lines)
+    return "\n".join(lines + _seed_summary(rows, has_nll))
+
+
+def _seed_summary(rows: list[dict], has_nll: bool) -> list[str]:
+    """Lines of a mean ± sample-standard-deviation table over seeds, for the scenes that have two
+    or more seeds, plus the average over the seeds whose five scenes are all there (none: no lines).
+    A measure that some of a scene's seeds lack (NLL run on one seed only) is left out as "–"."""
+    keys = ["ade", "fde"] + (["anll", "fnll"] if has_nll else [])
+    groups: list[tuple[str, list[dict]]] = []
+    for scene in SCENES:
+        rs = sorted((r for r in rows if r["scene"] == scene), key=lambda r: r["seed"])
+        if len(rs) > 1:
+            groups.append((scene, rs))
+    complete = [seed for seed in sorted({r["seed"] for r in rows})
+                if {r["scene"] for r in rows if r["seed"] == seed} == set(SCENES)]
+    if len(complete) > 1:
+        averages = []
+        for seed in complete:
+            rs = [r for r in rows if r["seed"] == seed]
+            averages.append({"seed": seed, **{k: _mean(rs, k) for k in keys if all(k in r for r in rs)}})
+        groups.append(("**average**", averages))
+    if not groups:
+        return []
+
+    def stat(rs: list[dict], key: str, digits: int) -> str:
+        if not all(key in r for r in rs):
+            return "–"
+        values = [r[key] for r in rs]
+        return f"{statistics.mean(values):.{digits}f} ± {statistics.stdev(values):.{digits}f}"
+
+    head = "| scene | seeds | ADE | FDE |" + (" ANLL | FNLL |" if has_nll else "")
+    out = ["", "Over seeds: mean ± sample standard deviation (n − 1) over the listed seeds, each of which "
+           "has the measure; the average row takes the per-seed averages of the seeds that have all five scenes.", "",
+           head, "|" + "---|" * (head.count("|") - 1)]
+    for name, rs in groups:
+        cells = [stat(rs, k, 3 if k in ("ade", "fde") else 2) for k in keys]
+        out.append(f"| {name} | {','.join(str(r['seed']) for r in rs)} | " + " | ".join(cells) + " |")
+    return out
 
 
 def _ordinal(n: int) -> str:

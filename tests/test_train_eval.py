@@ -270,3 +270,31 @@ def test_nll_figure_falls_back_to_the_lowest_seed(tmp_path):
     put("bitrap_gmm_zdec", [-2.0, 0.0], seed=0)  # seed 0 arrives: it replaces the seed-1 line
     nll_figures(tmp_path / "runs", "legacy", figures)
     assert json.loads(sidecar.read_text()) == {"bitrap_gmm_zdec": [-2.0, 0.0], "bitrap_np": [0.0, 3.0]}
+
+
+def test_eth_table_summarises_seeds_with_mean_and_sample_sd(tmp_path):
+    from bitrap.data.eth_ucy import SCENES
+    from bitrap.reproduce import write_table
+
+    def report(scene: str, i: int, seed: int) -> dict:
+        r = {"scene": scene, "seed": seed, "n_agents": 100, "ade": 0.1 + i / 100 + seed / 500,
+             "fde": 0.2 + 2 * seed / 1000, "constant_velocity": {"ade": 0.5, "fde": 1.0}, "train_seconds": 60.0}
+        return {**r, "anll": -1.0, "fnll": 2.0 + seed} if seed == 0 or scene == "hotel" else r
+
+    reports = [report(s, i, seed) for seed in (0, 1, 2) for i, s in enumerate(SCENES)]
+    reports.append(report("eth", 0, 3))  # a fourth seed on one scene: in eth's row, not in the average
+    path = tmp_path / "results.md"
+    write_table(path, "bitrap_np", "legacy", reports, "cmd")
+    text = path.read_text()
+    # eth: ADE and FDE 0.100/0.200 + 0.002 per seed -> mean 0.103/0.203, sd 0.00258.
+    assert "| eth | 0,1,2,3 | 0.103 ± 0.003 | 0.203 ± 0.003 | – | – |" in text  # NLL on seed 0 only
+    assert "| hotel | 0,1,2 | 0.112 ± 0.002 | 0.202 ± 0.002 | -1.00 ± 0.00 | 3.00 ± 1.00 |" in text
+    # The average row: per-seed averages over five scenes (ADE 0.120, 0.122, 0.124) of seeds 0-2 only.
+    assert "| **average** | 0,1,2 | 0.122 ± 0.002 | 0.202 ± 0.002 | – | – |" in text
+    # Reading the rows back from the document (no runs on disk) gives the same summary.
+    before = text
+    write_table(path, "bitrap_np", "legacy", reports[:1], "cmd")
+    assert path.read_text() == before
+    # One seed: no summary.
+    write_table(tmp_path / "one.md", "bitrap_np", "legacy", reports[:5], "cmd")
+    assert "Over seeds" not in (tmp_path / "one.md").read_text()
