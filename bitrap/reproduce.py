@@ -241,25 +241,36 @@ def table_markdown(model: str, protocol: str, rows: list[dict], command: str) ->
         flat = {**r, "cv_ade": r["constant_velocity"]["ade"], "cv_fde": r["constant_velocity"]["fde"]}
         lines.append(f"| {r['scene']} | {r['seed']} | {r['n_agents']} |{cells(flat, r['scene'])} "
                      f"{r.get('train_seconds', '–')} |")
-    for seed in sorted({r["seed"] for r in rows}):
-        rs = [r for r in rows if r["seed"] == seed]
-        if {r["scene"] for r in rs} != set(SCENES):
-            continue
-        keys = ["ade", "fde", "fde_ml", "anll", "fnll"]
-        avg = {k: _mean(rs, k) for k in keys if all(k in r for r in rs)}
-        avg["cv_ade"] = _mean(rs, "ade", "constant_velocity")
-        avg["cv_fde"] = _mean(rs, "fde", "constant_velocity")
-        lines.append(f"| **average** | {seed} | |{cells(avg, None)} {sum(r.get('train_seconds', 0) for r in rs):.0f} |")
+    averages = _seed_averages(rows)
+    for seed, avg in averages.items():
+        lines.append(f"| **average** | {seed} | |{cells(avg, None)} {avg['train_seconds']:.0f} |")
     strided = [f"{r['scene']} every {_ordinal(r['nll_stride'])} window ({r['nll_agents']} agents)"
                for r in rows if r.get("nll_stride", 1) > 1]
     if strided:
         lines += ["", "\\* NLL on a regular subsample of the test windows: " + "; ".join(dict.fromkeys(strided)) + "."]
-    return "\n".join(lines + _seed_summary(rows, has_nll))
+    return "\n".join(lines + _seed_summary(rows, averages, has_nll))
 
 
-def _seed_summary(rows: list[dict], has_nll: bool) -> list[str]:
+def _seed_averages(rows: list[dict]) -> dict[int, dict]:
+    """Per seed whose five scenes all have a row: the mean over scenes of each measure that every row
+    has (constant velocity as ``cv_ade`` / ``cv_fde``) and the summed ``train_seconds``."""
+    averages = {}
+    for seed in sorted({r["seed"] for r in rows}):
+        rs = [r for r in rows if r["seed"] == seed]
+        if {r["scene"] for r in rs} != set(SCENES):
+            continue
+        avg = {k: _mean(rs, k) for k in ("ade", "fde", "fde_ml", "anll", "fnll") if all(k in r for r in rs)}
+        avg["cv_ade"] = _mean(rs, "ade", "constant_velocity")
+        avg["cv_fde"] = _mean(rs, "fde", "constant_velocity")
+        avg["train_seconds"] = sum(r.get("train_seconds", 0) for r in rs)
+        averages[seed] = avg
+    return averages
+
+
+def _seed_summary(rows: list[dict], averages: dict[int, dict], has_nll: bool) -> list[str]:
     """Lines of a mean ± sample-standard-deviation table over seeds, for the scenes that have two
-    or more seeds, plus the average over the seeds whose five scenes are all there (none: no lines).
+    or more seeds, plus a row over ``averages`` (:func:`_seed_averages`) when two or more seeds have
+    all five scenes (none of these: no lines).
     A measure that some of a scene's seeds lack (NLL run on one seed only) is left out as "–"."""
     keys = ["ade", "fde"] + (["anll", "fnll"] if has_nll else [])
     groups: list[tuple[str, list[dict]]] = []
@@ -267,14 +278,8 @@ def _seed_summary(rows: list[dict], has_nll: bool) -> list[str]:
         rs = sorted((r for r in rows if r["scene"] == scene), key=lambda r: r["seed"])
         if len(rs) > 1:
             groups.append((scene, rs))
-    complete = [seed for seed in sorted({r["seed"] for r in rows})
-                if {r["scene"] for r in rows if r["seed"] == seed} == set(SCENES)]
-    if len(complete) > 1:
-        averages = []
-        for seed in complete:
-            rs = [r for r in rows if r["seed"] == seed]
-            averages.append({"seed": seed, **{k: _mean(rs, k) for k in keys if all(k in r for r in rs)}})
-        groups.append(("**average**", averages))
+    if len(averages) > 1:
+        groups.append(("**average**", [{"seed": seed, **avg} for seed, avg in averages.items()]))
     if not groups:
         return []
 
