@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bitrap.config import load_config
+from bitrap.config import Config, load_config
 from bitrap.data import load_split
 from bitrap.evaluate import sample_futures
 from bitrap.metrics import ade_fde, constant_velocity
@@ -23,7 +23,7 @@ from bitrap.plot import plot_samples
 from bitrap.train import fit
 
 
-def demo_config(seed: int = 0, steps: int = 600, agents: int = 500):
+def demo_config(seed: int = 0, steps: int = 600, agents: int = 500) -> Config:
     """The demo's config: simulator data, a narrower BiTraP-NP, ``steps`` training steps."""
     return load_config(None, [
         "data.source=simulator", f"data.sim_agents={agents}", f"run.seed={seed}", "data.min_history=8",

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bitrap.data.batch import WindowsLike, check_rows
+from bitrap.data.batch import TrajBatch, WindowsLike, check_rows
 from bitrap.data.eth_ucy import DataFormatError
 
 # Protocol constants, from ../shared/PROTOCOLS.md ("JAAD (and PIE, same interface)") and the data READMEs.
@@ -95,7 +95,7 @@ class BoxWindows(WindowsLike):
     def obs_len(self) -> np.ndarray:
         return np.full(len(self), self.t_obs, dtype=np.int64)  # every window has its full history
 
-    def batch(self, index: np.ndarray | slice, device="cpu"):
+    def batch(self, index: np.ndarray | slice, device="cpu") -> TrajBatch:
         """Model-ready tensors: x (B, T_obs, 4) boxes as centre/size divided by the image size
         (PROTOCOLS: the NP configuration's [0, 1] normalisation), y (B, T_fut, 4) the future in the
         same unit relative to the last observed box, last_pos (B, 4) that box.
@@ -104,8 +104,6 @@ class BoxWindows(WindowsLike):
         from the previous observed box in image fractions per second x BOX_VELOCITY_SCALE (0 at the
         first frame); observed boxes only, so nothing depends on the future."""
         import torch
-
-        from bitrap.data.batch import TrajBatch
 
         obs, fut = normalise_boxes(self.obs[index]), normalise_boxes(self.fut[index])
         last = obs[:, -1]

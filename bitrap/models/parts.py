@@ -66,7 +66,7 @@ class Encoder(nn.Module):
         return self.dropout(final_state(self.gru, F.relu(self.embed(x)), obs_len)[0])
 
 
-def final_state(rnn: nn.RNNBase, e: Tensor, obs_len: Tensor):
+def final_state(rnn: nn.RNNBase, e: Tensor, obs_len: Tensor) -> Tensor | tuple[Tensor, Tensor]:
     """Final state of ``rnn`` over the valid steps of left-padded inputs e (B, T, F), obs_len (B,).
 
     Returns the rnn's state (GRU: h of shape (1, B, H); LSTM: (h, c)), padded steps never touched.
