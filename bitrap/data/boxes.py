@@ -23,6 +23,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
 from bitrap.data.batch import TrajBatch, WindowsLike, check_rows
 from bitrap.data.eth_ucy import DataFormatError
@@ -103,8 +104,6 @@ class BoxWindows(WindowsLike):
         With ``features="box_velocity"`` x is (B, T_obs, 8): each box, then its backward difference
         from the previous observed box in image fractions per second x BOX_VELOCITY_SCALE (0 at the
         first frame); observed boxes only, so nothing depends on the future."""
-        import torch
-
         obs, fut = normalise_boxes(self.obs[index]), normalise_boxes(self.fut[index])
         last = obs[:, -1]
         x = obs
