@@ -248,7 +248,26 @@ def table_markdown(model: str, protocol: str, rows: list[dict], command: str) ->
                for r in rows if r.get("nll_stride", 1) > 1]
     if strided:
         lines += ["", "\\* NLL on a regular subsample of the test windows: " + "; ".join(dict.fromkeys(strided)) + "."]
-    return "\n".join(lines + _seed_summary(rows, averages, has_nll))
+    return "\n".join(lines + _seed_summary(rows, averages, has_nll) + _unrounded_line(rows))
+
+
+#: Measures of a scene row kept unrounded in the section (key, digits of the table cell).
+_ROW_MEASURES = (("ade", 3), ("fde", 3), ("cv_ade", 3), ("cv_fde", 3), ("fde_ml", 3), ("anll", 2), ("fnll", 2))
+#: The hidden line that carries them: ``<!-- bitrap:unrounded {"<scene>:<seed>": {measure: value}} -->``.
+_UNROUNDED_LINE = re.compile(r"^<!-- bitrap:unrounded (\{.*\}) -->$", re.M)
+
+
+def _row_measures(r: dict) -> dict[str, float]:
+    flat = {**r, "cv_ade": r["constant_velocity"]["ade"], "cv_fde": r["constant_velocity"]["fde"]}
+    return {k: float(flat[k]) for k, _ in _ROW_MEASURES if k in flat}
+
+
+def _unrounded_line(rows: list[dict]) -> list[str]:
+    """A hidden (HTML comment) line with the unrounded measures of every row that has them, so that
+    rows read back from the document (:func:`_rows_from_table`) give the same means as the reports.
+    Rows that were themselves read back from rounded cells (``rounded``) are left out."""
+    values = {f"{r['scene']}:{r['seed']}": _row_measures(r) for r in rows if not r.get("rounded")}
+    return ["", f"<!-- bitrap:unrounded {json.dumps(values, separators=(',', ':'))} -->"] if values else []
 
 
 def _seed_averages(rows: list[dict]) -> dict[int, dict]:
@@ -311,6 +330,8 @@ def _avg_ref(ref: dict) -> tuple[float, float]:
 
 #: A table_markdown average row; group 1 is its seed.
 _AVERAGE_LINE = re.compile(r"^\| \*\*average\*\* \| (\d+) \|.*$", re.M)
+#: A row of the over-seeds summary; group 1 is the scene (or **average**), group 2 its seeds ("0,1").
+_SUMMARY_LINE = re.compile(r"^\| (\w+|\*\*average\*\*) \| (\d+(?:,\d+)+) \|.*$", re.M)
 
 
 def write_table(path: Path, model: str, protocol: str, rows: list[dict], command: str) -> None:
@@ -318,12 +339,15 @@ def write_table(path: Path, model: str, protocol: str, rows: list[dict], command
 
     Scene rows of the section's earlier version whose runs are no longer on disk are read back
     from it and kept (with their commands and NLL footnote; a logged note names them), so running
-    some scenes never drops the others, and the average covers all five once all have a row (a
-    seed mixing kept and fresh rows averages the kept rows' rounded cells: within 0.0005).
+    some scenes never drops the others, and the average covers all five once all have a row.
+    Kept rows take their unrounded values from the section's hidden ``bitrap:unrounded`` line, so
+    averages and over-seeds rows come out as from the reports; a row the line lacks (a document
+    written before it existed, or a cell edited by hand) uses its rounded cells, within 0.0005.
     """
     start = f"<!-- bitrap:eth_ucy:{model}:{protocol}:start -->"
     end = f"<!-- bitrap:eth_ucy:{model}:{protocol}:end -->"
     old_averages: dict[str, str] = {}
+    old_summaries: dict[tuple[str, str], str] = {}
     if path.exists() and (old := _section_pattern(start, end).search(path.read_text())):
         if not rows:
             return  # nothing on disk: the section stays exactly as it is
@@ -333,12 +357,19 @@ def write_table(path: Path, model: str, protocol: str, rows: list[dict], command
                      ", ".join(f"{r['scene']} seed {r['seed']}" for r in kept))
             command = "`, `".join(sorted({c for c in (*command.split("`, `"), *old_commands) if c}))
             order = {s: i for i, s in enumerate(SCENES)}
-            # A seed with no report on disk keeps its average line: it was computed from unrounded values.
-            fresh_seeds = {str(r["seed"]) for r in rows}
+            # A seed with no report on disk keeps its average line, and a scene (or the average) whose
+            # seeds all lack one keeps its over-seeds line: an older document may lack the unrounded
+            # values, and those lines were computed from them.
+            fresh = {(r["scene"], str(r["seed"])) for r in rows}
+            fresh_seeds = {seed for _, seed in fresh}
             old_averages = {m[1]: m[0] for m in _AVERAGE_LINE.finditer(old.group(0)) if m[1] not in fresh_seeds}
+            old_summaries = {(m[1], m[2]): m[0] for m in _SUMMARY_LINE.finditer(old.group(0))
+                             if not any((m[1], s) in fresh or (m[1] == "**average**" and s in fresh_seeds)
+                                        for s in m[2].split(","))}
             rows = sorted([*rows, *kept], key=lambda r: (r["seed"], order.get(r["scene"], 99)))
     table = table_markdown(model, protocol, rows, command)
     table = _AVERAGE_LINE.sub(lambda m: old_averages.get(m[1], m[0]), table)
+    table = _SUMMARY_LINE.sub(lambda m: old_summaries.get((m[1], m[2]), m[0]), table)
     body = f"{start}\n### ETH-UCY, {model}, protocol `{protocol}`\n\n{table}\n{end}"
     _write_section(path, start, end, body)
 
@@ -348,7 +379,10 @@ def _rows_from_table(section: str, on_disk: set[tuple[str, int]]) -> tuple[list[
 
     Returns the rows (as report-like dicts: ade, fde, constant_velocity, and fde_ml, anll, fnll,
     nll_stride, nll_agents, train_seconds where the table has them) and the section's commands.
+    A row's measures are the unrounded ones of the hidden line (:func:`_unrounded_line`) when every
+    cell agrees with them; otherwise the cells, and the row is marked ``rounded``.
     """
+    unrounded = _read_unrounded(section)
     lines = section.splitlines()
     header = next((x for x in lines if x.startswith("| scene | seed |")), None)
     if header is None:
@@ -377,8 +411,35 @@ def _rows_from_table(section: str, on_disk: set[tuple[str, int]]) -> tuple[list[
                 row["nll_stride"], row["nll_agents"] = strides[scene]
         if col.get("train s", "–") != "–":
             row["train_seconds"] = float(col["train s"])
+        exact = unrounded.get(f"{scene}:{seed}")
+        cells_of = _row_measures(row)
+        if exact is not None and exact.keys() == cells_of.keys() and all(
+                f"{exact[k]:.{digits}f}" == f"{cells_of[k]:.{digits}f}" for k, digits in _ROW_MEASURES if k in exact):
+            row.update({k: exact[k] for k in ("ade", "fde", "fde_ml", "anll", "fnll") if k in exact})
+            row["constant_velocity"] = {"ade": exact["cv_ade"], "fde": exact["cv_fde"]}
+        else:
+            if exact is not None:
+                log.warning("%s seed %d: the table's cells differ from its unrounded values; using the cells",
+                            scene, seed)
+            row["rounded"] = True
         kept.append(row)
     return kept, commands
+
+
+def _read_unrounded(section: str) -> dict[str, dict[str, float]]:
+    """The ``{"<scene>:<seed>": {measure: value}}`` of a section's hidden line; empty when it has none."""
+    m = _UNROUNDED_LINE.search(section)
+    if m is None:
+        return {}
+    try:
+        values = json.loads(m[1])
+    except json.JSONDecodeError:
+        values = None
+    if not isinstance(values, dict) or not all(
+            isinstance(v, dict) and all(isinstance(x, (int, float)) for x in v.values()) for v in values.values()):
+        log.warning("the bitrap:unrounded line is not {scene:seed: {measure: number}}; using the table's cells")
+        return {}
+    return values
 
 
 def _section_pattern(start: str, end: str) -> re.Pattern:

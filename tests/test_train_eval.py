@@ -343,3 +343,49 @@ def test_eth_table_summarises_seeds_with_mean_and_sample_sd(tmp_path):
     # One seed: no summary.
     write_table(tmp_path / "one.md", "bitrap_np", "legacy", reports[:5], "cmd")
     assert "Over seeds" not in (tmp_path / "one.md").read_text()
+
+
+def _eth_report(scene: str, seed: int, ade: float) -> dict:
+    return {"scene": scene, "seed": seed, "n_agents": 100, "ade": ade, "fde": 2 * ade,
+            "constant_velocity": {"ade": 0.5, "fde": 1.0}, "train_seconds": 60.0}
+
+
+def test_eth_table_rows_read_back_keep_their_unrounded_values(tmp_path, caplog):
+    from bitrap.reproduce import write_table
+
+    # Three seeds whose ADE shows as 0.100 and a fourth at 0.1010: the mean is 0.10055, which the
+    # rounded cells would give as 0.10025.
+    path = tmp_path / "results.md"
+    write_table(path, "bitrap_np", "legacy", [_eth_report("eth", s, 0.1004) for s in (0, 1, 2)], "cmd")
+    assert "<!-- bitrap:unrounded {" in path.read_text()
+    write_table(path, "bitrap_np", "legacy", [_eth_report("eth", 3, 0.1010)], "cmd")  # seeds 0-2 read back
+    assert "| eth | 0,1,2,3 | 0.101 ± 0.000 | 0.201 ± 0.001 |" in path.read_text()
+    # A cell edited by hand no longer matches its unrounded value: the cell wins, with a warning.
+    text = path.read_text().replace("| eth | 0 | 100 | 0.100 |", "| eth | 0 | 100 | 0.110 |")
+    path.write_text(text)
+    with caplog.at_level("WARNING", logger="bitrap.reproduce"):
+        write_table(path, "bitrap_np", "legacy", [_eth_report("eth", 3, 0.1010)], "cmd")
+    assert "eth seed 0: the table's cells differ from its unrounded values" in caplog.text
+    assert "| eth | 0,1,2,3 | 0.103 ± 0.005 |" in path.read_text()  # (0.110 + 2 * 0.1004 + 0.1010) / 4
+
+
+def test_eth_table_keeps_summary_lines_of_an_older_document(tmp_path):
+    import re
+
+    from bitrap.reproduce import write_table
+
+    # A document written before the hidden line existed: its hotel summary came from unrounded
+    # reports (0.236), which the rounded cells (0.243, 0.229) would give as 0.236 ± 0.010 too, so
+    # mark it by hand to see that it is kept, not recomputed.
+    path = tmp_path / "results.md"
+    reports = [_eth_report(scene, seed, 0.2 + seed / 100) for scene in ("eth", "hotel") for seed in (0, 1)]
+    write_table(path, "bitrap_np", "legacy", reports, "cmd")
+    text = re.sub(r"\n\n<!-- bitrap:unrounded .*? -->", "", path.read_text())
+    text = text.replace("| hotel | 0,1 | 0.205 ± 0.007 |", "| hotel | 0,1 | 0.206 ± 0.007 |")
+    text = text.replace("| eth | 0,1 | 0.205 ± 0.007 |", "| eth | 0,1 | 0.206 ± 0.007 |")
+    path.write_text(text)
+    write_table(path, "bitrap_np", "legacy", [_eth_report("eth", 1, 0.23)], "cmd")  # eth seed 1 on disk
+    text = path.read_text()
+    assert "| hotel | 0,1 | 0.206 ± 0.007 |" in text  # no seed of hotel on disk: kept as written
+    assert "| eth | 0,1 | 0.215 ± 0.021 |" in text  # eth seed 1 on disk: recomputed (0.200, 0.230)
+    assert '"eth:1":{"ade":0.23' in text and '"hotel:0"' not in text  # rounded rows are not "unrounded"
