@@ -369,9 +369,14 @@ def write_table(path: Path, model: str, protocol: str, rows: list[dict], command
             rows = sorted([*rows, *kept], key=lambda r: (r["seed"], order.get(r["scene"], 99)))
     table = table_markdown(model, protocol, rows, command)
     table = _AVERAGE_LINE.sub(lambda m: old_averages.get(m[1], m[0]), table)
-    table = _SUMMARY_LINE.sub(lambda m: old_summaries.get((m[1], m[2]), m[0]), table)
+    table = _SUMMARY_LINE.sub(lambda m: _same_columns(old_summaries.get((m[1], m[2])), m[0]), table)
     body = f"{start}\n### ETH-UCY, {model}, protocol `{protocol}`\n\n{table}\n{end}"
     _write_section(path, start, end, body)
+
+
+def _same_columns(old: str | None, new: str) -> str:
+    """``old`` where it has ``new``'s columns (a table that gained NLL columns recomputes its lines), else ``new``."""
+    return old if old is not None and old.count("|") == new.count("|") else new
 
 
 def _rows_from_table(section: str, on_disk: set[tuple[str, int]]) -> tuple[list[dict], list[str]]:

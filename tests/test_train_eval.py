@@ -389,3 +389,6 @@ def test_eth_table_keeps_summary_lines_of_an_older_document(tmp_path):
     assert "| hotel | 0,1 | 0.206 ± 0.007 |" in text  # no seed of hotel on disk: kept as written
     assert "| eth | 0,1 | 0.215 ± 0.021 |" in text  # eth seed 1 on disk: recomputed (0.200, 0.230)
     assert '"eth:1":{"ade":0.23' in text and '"hotel:0"' not in text  # rounded rows are not "unrounded"
+    # A table that gains NLL columns recomputes the lines it kept, which lack them.
+    write_table(path, "bitrap_np", "legacy", [{**_eth_report("zara1", 0, 0.3), "anll": 1.0, "fnll": 2.0}], "cmd")
+    assert "| hotel | 0,1 | 0.205 ± 0.007 | 0.410 ± 0.014 | – | – |" in path.read_text()
