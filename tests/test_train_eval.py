@@ -351,6 +351,8 @@ def _eth_report(scene: str, seed: int, ade: float) -> dict:
 
 
 def test_eth_table_rows_read_back_keep_their_unrounded_values(tmp_path, caplog):
+    import re
+
     from bitrap.reproduce import write_table
 
     # Three seeds whose ADE shows as 0.100 and a fourth at 0.1010: the mean is 0.10055, which the
@@ -367,6 +369,13 @@ def test_eth_table_rows_read_back_keep_their_unrounded_values(tmp_path, caplog):
         write_table(path, "bitrap_np", "legacy", [_eth_report("eth", 3, 0.1010)], "cmd")
     assert "eth seed 0: the table's cells differ from its unrounded values" in caplog.text
     assert "| eth | 0,1,2,3 | 0.103 ± 0.005 |" in path.read_text()  # (0.110 + 2 * 0.1004 + 0.1010) / 4
+    # A damaged hidden line: every kept row falls back to its cells, with a warning.
+    path.write_text(re.sub(r"bitrap:unrounded \{.*\} -->", "bitrap:unrounded {not json} -->", path.read_text()))
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="bitrap.reproduce"):
+        write_table(path, "bitrap_np", "legacy", [_eth_report("eth", 3, 0.1010)], "cmd")
+    assert "the bitrap:unrounded line is not" in caplog.text
+    assert '<!-- bitrap:unrounded {"eth:3":{"ade":0.101,' in path.read_text()  # seeds 0-2 now rounded
 
 
 def test_eth_table_keeps_summary_lines_of_an_older_document(tmp_path):
