@@ -147,15 +147,16 @@ def test_kill_tree_reaches_processes_in_other_sessions():
             kids = _descendants(parent.pid)
             if kids:
                 break
-            subprocess.run(["sleep", "0.05"])
+            time.sleep(0.05)
         assert kids, "the child process never started"
         _kill_tree(parent.pid)
         parent.wait(timeout=10)
         for _ in range(100):
             if not any(_alive(k) for k in kids):
                 break
-            subprocess.run(["sleep", "0.05"])
+            time.sleep(0.05)
         else:
             pytest.fail(f"processes {kids} survived the kill")
     finally:
-        _kill_tree(parent.pid)
+        if parent.poll() is None:  # only while unreaped: a reaped pid may already name another process
+            _kill_tree(parent.pid)
