@@ -122,6 +122,8 @@ class RunConfig:
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     precision: str = "fp32"  # fp32 | bf16 (autocast for the matrix products)
     eval_samples: int = 20  # samples per agent for validation ADE/FDE
+    val_max_windows: int = 0  # validate on every n-th window, n the smallest stride keeping at most this
+    # many (0 = all); the same windows every epoch
     select_metric: str = "ade"  # validation metric that picks the best checkpoint: ade | fde
     threads: int = 0  # torch CPU threads; 0 = torch's default
     max_steps: int = 0  # stop after this many optimiser steps (0 = run all epochs); for smoke runs
@@ -195,6 +197,7 @@ class Config:
             (self.run.select_metric in ("ade", "fde"), "run.select_metric", self.run.select_metric,
              "ade | fde"),
             (self.optim.batch_size > 0, "optim.batch_size", self.optim.batch_size, "> 0"),
+            (self.run.val_max_windows >= 0, "run.val_max_windows", self.run.val_max_windows, ">= 0 (0 = all)"),
             (self.model.k_train > 0, "model.k_train", self.model.k_train, "> 0"),
             (self.model.gmm_sample in ("feedback", "fresh"), "model.gmm_sample", self.model.gmm_sample,
              "feedback | fresh"),

@@ -1,4 +1,4 @@
-"""``bitrap demo``: the whole pipeline offline on simulated junction walkers, in about a minute.
+"""``bitrap demo``: the whole pipeline offline on simulated junction walkers, in a minute or two on a laptop CPU.
 
 Trains BiTraP-NP briefly on the built-in simulator, evaluates best-of-20 ADE/FDE on held-out
 walkers against constant velocity, writes ``metrics.json`` and ``samples.png``. Then the shipped
@@ -29,6 +29,7 @@ def demo_config(seed: int = 0, steps: int = 600, agents: int = 500) -> Config:
         "data.source=simulator", f"data.sim_agents={agents}", f"run.seed={seed}", "data.min_history=8",
         "model.hidden=128", "model.decoder_input=64", "optim.batch_size=64", "optim.epochs=1000",
         f"run.max_steps={steps}", "optim.kl_center=100", "optim.kl_width=30", "optim.lr_decay=0.998",
+        "run.val_max_windows=1000",  # validation only picks the checkpoint; all 3500 cost as much as training
     ])
 
 

@@ -171,6 +171,13 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
     val = val if val is not None else load_split(cfg.data, "val", cfg.run.seed)
     if len(train) == 0 or len(val) == 0:
         raise ValueError(f"empty split: {len(train)} training and {len(val)} validation windows")
+    val_of = ""
+    if cfg.run.val_max_windows and len(val) > cfg.run.val_max_windows:
+        stride = -(-len(val) // cfg.run.val_max_windows)
+        from bitrap.reproduce import _ordinal
+
+        val_of = f" (every {_ordinal(stride)} of {len(val)})"
+        val = val.subset(np.arange(0, len(val), stride))
     model = build_model(cfg.model, cfg.data.t_fut, dt=train.dt).to(device)
     teacher = load_teacher(cfg, model, device) if cfg.distill.teacher else None
     optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.optim.lr)
@@ -200,8 +207,8 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
     if rank == 0:
         save_config(cfg, run_dir / "config.yaml")
     log.info("config: %s", json.dumps(cfg.to_dict()))
-    log.info("data: %d training windows, %d validation windows; %d parameters; device %s", len(train),
-             len(val), sum(p.numel() for p in model.parameters()), device)
+    log.info("data: %d training windows, %d validation windows%s; %d parameters; device %s", len(train),
+             len(val), val_of, sum(p.numel() for p in model.parameters()), device)
     commit = _git_commit()
     n_batches = math.ceil(len(train) / cfg.optim.batch_size)
     n_epochs = epochs_to_run(cfg.optim, n_batches)

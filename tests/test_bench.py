@@ -21,7 +21,9 @@ def test_sections_merge_into_the_existing_figures(tmp_path):
     assert json.loads(out.with_suffix(".json").read_text()) == res
 
 
-def test_hand_written_notes_survive_a_rerun(tmp_path):
+def test_hand_written_notes_survive_a_rerun(tmp_path, monkeypatch):
+    # This test is about the document, not the timing (measured for real in the test above).
+    monkeypatch.setattr("bitrap.bench.online_update_ms", lambda threads, repeats, **kw: 12.5)
     out = tmp_path / "bench.md"
     old = {"machine": {"cpu": "x", "threads": 1, "torch": "t", "python": "p"}, "online_update_ms": 50.0,
            "kde_univ": {"agents": 10, "samples": 2000, "steps": 12, "seconds": 3.0}}
@@ -31,7 +33,7 @@ def test_hand_written_notes_survive_a_rerun(tmp_path):
     res = run_bench(out, threads=1, repeats=2, sections=("online",))
     text = out.read_text()
     assert "Why the KDE takes 3 s." in text and text.index("KDE-NLL metric") < text.index("Why the KDE")
-    assert res["online_ms"]["256_fp32"] > 0 and "online_update_ms" not in res  # old layout converted
+    assert res["online_ms"]["256_fp32"] == 12.5 and "online_update_ms" not in res  # old layout converted
 
 
 def test_unclosed_note_is_an_error():

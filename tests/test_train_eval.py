@@ -401,3 +401,23 @@ def test_eth_table_keeps_summary_lines_of_an_older_document(tmp_path):
     # A table that gains NLL columns recomputes the lines it kept, which lack them.
     write_table(path, "bitrap_np", "legacy", [{**_eth_report("zara1", 0, 0.3), "anll": 1.0, "fnll": 2.0}], "cmd")
     assert "| hotel | 0,1 | 0.205 ± 0.007 | 0.410 ± 0.014 | – | – |" in path.read_text()
+
+
+def test_val_max_windows_validates_every_epoch_on_the_same_strided_windows(tmp_path, tiny_overrides, monkeypatch):
+    import bitrap.train as train_module
+    from bitrap.data import load_split
+
+    seen = []
+    real = train_module.validate
+    monkeypatch.setattr(train_module, "validate", lambda model, w, cfg, dev: seen.append(w) or real(model, w, cfg, dev))
+    cfg = load_config(None, [*tiny_overrides, "run.val_max_windows=100"])
+    val = load_split(cfg.data, "val", cfg.run.seed)
+    stride = -(-len(val) // 100)
+    assert stride > 1, len(val)
+    fit(cfg, tmp_path / "run", progress=False)
+    assert len(seen) == cfg.optim.epochs and all(len(w) == len(val.obs[::stride]) <= 100 for w in seen)
+    np.testing.assert_array_equal(seen[0].obs, val.obs[::stride])
+    np.testing.assert_array_equal(seen[1].fut, val.fut[::stride])
+    assert f"validation windows (every {stride}" in (tmp_path / "run/log.txt").read_text()
+    with pytest.raises(ConfigError, match="run.val_max_windows=-1"):
+        load_config(None, ["run.val_max_windows=-1"])
