@@ -81,6 +81,19 @@ def kde_nll_of_model(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: i
             "nll_samples": samples, "nll_seconds_sampling": round(t_sample, 1), "nll_seconds_kde": round(t_kde, 1)}
 
 
+def every_nth(windows, at_most: int | None):
+    """(stride, windows[::stride]) for the smallest stride keeping at most ``at_most`` windows
+    (None or 0: all windows, stride 1)."""
+    stride = 1 if not at_most else max(1, -(-len(windows) // at_most))
+    return stride, (windows if stride == 1 else windows.subset(np.arange(0, len(windows), stride)))
+
+
+def ordinal(n: int) -> str:
+    """2 -> '2nd', 3 -> '3rd', 5 -> '5th', 11 -> '11th', 22 -> '22nd'."""
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
+
+
 def evaluate_run(run_dir: str | os.PathLike, split: str = "test", samples: int = 20, seed: int = 0,
                  checkpoint: str = "best", device: str = "auto", data_root: str | None = None,
                  report: str | os.PathLike | None = None, save_samples: str | os.PathLike | None = None,
@@ -123,8 +136,7 @@ def evaluate_run(run_dir: str | os.PathLike, split: str = "test", samples: int =
     if isinstance(model, BiTraPGMM):
         result.update({f"{k}_ml": v for k, v in ade_fde(most_likely_paths(model, windows, dev), windows.fut).items()})
     if nll:
-        stride = 1 if not nll_max_agents else max(1, -(-len(windows) // nll_max_agents))
-        scored = windows if stride == 1 else windows.subset(np.arange(0, len(windows), stride))
+        stride, scored = every_nth(windows, nll_max_agents)
         result.update(kde_nll_of_model(model, scored, nll_samples, seed, dev, cfg.run.precision,
                                        progress=progress))
         result.update(nll_stride=stride, nll_agents=len(scored))

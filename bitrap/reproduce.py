@@ -19,6 +19,7 @@ from bitrap.atomic import write_text_atomic
 from bitrap.config import load_config
 from bitrap.data.eth_ucy import SCENES
 from bitrap.evaluate import evaluate_run
+from bitrap.evaluate import ordinal as _ordinal
 from bitrap.train import fit
 
 log = logging.getLogger("bitrap.reproduce")
@@ -316,12 +317,6 @@ def _seed_summary(rows: list[dict], averages: dict[int, dict], has_nll: bool) ->
         cells = [stat(rs, k, 3 if k in ("ade", "fde") else 2) for k in keys]
         out.append(f"| {name} | {','.join(str(r['seed']) for r in rs)} | " + " | ".join(cells) + " |")
     return out
-
-
-def _ordinal(n: int) -> str:
-    """2 -> '2nd', 3 -> '3rd', 5 -> '5th', 11 -> '11th', 22 -> '22nd'."""
-    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
-    return f"{n}{suffix}"
 
 
 def _avg_ref(ref: dict) -> tuple[float, float]:

@@ -32,7 +32,7 @@ from bitrap.config import Config, ConfigError, OptimConfig, save_config
 from bitrap.data import TrajWindows, load_split
 from bitrap.device import autocast, resolve_device
 from bitrap.distill import distill_loss, load_teacher
-from bitrap.evaluate import sample_futures
+from bitrap.evaluate import every_nth, ordinal, sample_futures
 from bitrap.metrics import ade_fde
 from bitrap.models import build_model
 
@@ -171,13 +171,9 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
     val = val if val is not None else load_split(cfg.data, "val", cfg.run.seed)
     if len(train) == 0 or len(val) == 0:
         raise ValueError(f"empty split: {len(train)} training and {len(val)} validation windows")
-    val_of = ""
-    if cfg.run.val_max_windows and len(val) > cfg.run.val_max_windows:
-        stride = -(-len(val) // cfg.run.val_max_windows)
-        from bitrap.reproduce import _ordinal
-
-        val_of = f" (every {_ordinal(stride)} of {len(val)})"
-        val = val.subset(np.arange(0, len(val), stride))
+    n_val = len(val)
+    stride, val = every_nth(val, cfg.run.val_max_windows)
+    val_of = f" (every {ordinal(stride)} of {n_val})" if stride > 1 else ""
     model = build_model(cfg.model, cfg.data.t_fut, dt=train.dt).to(device)
     teacher = load_teacher(cfg, model, device) if cfg.distill.teacher else None
     optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.optim.lr)
