@@ -18,7 +18,7 @@ import uuid
 from pathlib import Path
 
 import torch
-from safetensors import safe_open
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
 from bitrap.atomic import atomic_path
@@ -94,6 +94,8 @@ def read_meta(weights: Path) -> dict:
         meta = json.loads(weights.with_suffix(".json").read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"{weights.with_suffix('.json')}: invalid JSON ({e})") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
+        raise ValueError(f"{weights.with_suffix('.json')}: no 'config' mapping (not a bitrap checkpoint sidecar)")
     _check_stamp(weights, meta)
     return meta
 
@@ -102,8 +104,11 @@ def _check_stamp(tensors: Path, meta: dict) -> None:
     """Raise if ``tensors`` and the JSON sidecar were written by different saves: their stamps differ,
     or one has a stamp and the other none (checkpoints from before stamps carry none in both)."""
     expected = meta.get("save_stamp")
-    with safe_open(str(tensors), "pt") as f:
-        found = (f.metadata() or {}).get(STAMP_KEY)
+    try:
+        with safe_open(str(tensors), "pt") as f:
+            found = (f.metadata() or {}).get(STAMP_KEY)
+    except SafetensorError as e:  # truncated file, a Git LFS pointer, not safetensors at all
+        raise ValueError(f"{tensors}: not a readable safetensors file ({e})") from None
     if found != expected:
         sidecar = tensors.with_name(tensors.name.split(".")[0] + ".json")  # last.optim.safetensors -> last.json
         raise ValueError(f"{tensors}: written by another save than {sidecar} (stamp {found!r}, sidecar "

@@ -18,7 +18,7 @@ EXAMPLES = {
     "demo": "bitrap demo --out runs/demo",
     "bench": "bitrap bench --out docs/benchmarks.md",
     "plot": "bitrap plot runs/np_hotel --split test --out plots/",
-    "data": "bitrap data download eth-ucy --to data/",
+    "data": "bitrap data download eth-ucy --to data/eth_ucy",
     "predict": "bitrap predict --model runs/np_hotel --tracks tracks.csv --fps 2.5 --out preds.csv --plot preds.png",
     "export": "bitrap export runs/np_hotel --onnx np_hotel.onnx",
     "navsim": "bitrap navsim runs/np_hotel --scene hotel --paths 100 --samples 2000 --repeats 5 --out navsim/",
@@ -32,6 +32,25 @@ def _checkpoint_arg(name: str) -> str:
         return checkpoint_name(name)
     except ValueError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: expected a positive integer")
+    return value
+
+
+def _seed_list(text: str) -> tuple[int, ...]:
+    """``--seeds 0,1,2`` -> (0, 1, 2); ValueError naming the option otherwise."""
+    try:
+        return tuple(int(s) for s in text.split(","))
+    except ValueError:
+        raise ValueError(f"--seeds {text!r}: expected comma-separated integers, e.g. 0,1,2") from None
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -56,15 +75,15 @@ def _parser() -> argparse.ArgumentParser:
     e = add("eval", "evaluate a run's checkpoint on a split")
     e.add_argument("run_dir")
     e.add_argument("--split", default="test", choices=["train", "val", "test"])
-    e.add_argument("--samples", type=int, default=20)
+    e.add_argument("--samples", type=_positive_int, default=20)
     e.add_argument("--seed", type=int, default=0, help="sampling seed (stored in the report)")
     e.add_argument("--checkpoint", default="best", type=_checkpoint_arg,
                    help="best (chosen on validation), last, or epoch_NNN (runs trained with run.keep_epochs=true)")
     e.add_argument("--report", help="write the metrics JSON here")
     e.add_argument("--save-samples", help="write obs/gt/pred (world frame) to this .npz")
     e.add_argument("--nll", action="store_true", help="also KDE-NLL (anll, fnll, per step) from --nll-samples")
-    e.add_argument("--nll-samples", type=int, default=2000)
-    e.add_argument("--nll-max-agents", type=int, help="score the NLL on every n-th window, n chosen to keep "
+    e.add_argument("--nll-samples", type=_positive_int, default=2000)
+    e.add_argument("--nll-max-agents", type=_positive_int, help="score the NLL on every n-th window, n chosen to keep "
                    "at most this many (default: all)")
     e.add_argument("--precision", choices=["fp32", "bf16"], help="sampling precision (default: the run's)")
     e.add_argument("--data-root")
@@ -78,7 +97,7 @@ def _parser() -> argparse.ArgumentParser:
                         "eth_ucy: bitrap_np, bitrap_gmm, bitrap_gmm_nobiloss, trap_np, bitrap_d; "
                         "jaad / pie: bitrap_np, bitrap_gmm, bitrap_d, lstm")
     r.add_argument("--nll", action="store_true", help="also KDE-NLL from 2000 samples per agent")
-    r.add_argument("--nll-max-agents", type=int, help="per scene, NLL on every n-th test window so that at "
+    r.add_argument("--nll-max-agents", type=_positive_int, help="per scene, NLL on every n-th test window so that at "
                    "most this many are scored (default: all on eth_ucy, 1000 on jaad / pie)")
     r.add_argument("--nll-precision", choices=["fp32", "bf16"],
                    help="sampling precision for the NLL samples only (default: the run's)")
@@ -98,12 +117,12 @@ def _parser() -> argparse.ArgumentParser:
     d = add("demo", "train briefly on simulated walkers, compare with constant velocity, plot")
     d.add_argument("--out", default="runs/demo")
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--steps", type=int, default=600, help="training steps")
+    d.add_argument("--steps", type=_positive_int, default=600, help="training steps")
 
     b = add("bench", "measure training-step and inference speed")
     b.add_argument("--out", default="docs/benchmarks.md")
     b.add_argument("--threads", type=int, default=2)
-    b.add_argument("--repeats", type=int, default=20)
+    b.add_argument("--repeats", type=_positive_int, default=20)
     b.add_argument("--sections", default="train,inference,online,onnx,predict,kde",
                    help="comma-separated sections to measure; the others keep their figures from --out's .json")
 
@@ -111,8 +130,8 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("run_dir")
     pl.add_argument("--split", default="test", choices=["train", "val", "test"])
     pl.add_argument("--out", required=True, help="folder for the PNGs")
-    pl.add_argument("--agents", type=int, default=6)
-    pl.add_argument("--samples", type=int, default=20)
+    pl.add_argument("--agents", type=_positive_int, default=6)
+    pl.add_argument("--samples", type=_positive_int, default=20)
     pl.add_argument("--seed", type=int, default=0)
     pl.add_argument("--data-root")
 
@@ -121,7 +140,7 @@ def _parser() -> argparse.ArgumentParser:
                     "eth-ucy-np-small), run directory or .safetensors checkpoint")
     pr.add_argument("--tracks", required=True, help="CSV with columns frame, agent, x, y")
     pr.add_argument("--fps", type=float, default=2.5, help="frame rate of the 'frame' column (default 2.5)")
-    pr.add_argument("--samples", type=int, default=20)
+    pr.add_argument("--samples", type=_positive_int, default=20)
     pr.add_argument("--seed", type=int, default=0)
     pr.add_argument("--out", required=True, help="preds.csv (frame, agent, sample, x, y) or preds.npz")
     pr.add_argument("--plot", help="also draw past, samples and goals to this PNG")
@@ -140,17 +159,18 @@ def _parser() -> argparse.ArgumentParser:
     nv.add_argument("run_dir", nargs="+", help="run directory; several (e.g. the five leave-one-out runs) are "
                     "simulated one after another in one process, each into OUT/<run folder name>/")
     nv.add_argument("--scene", help="ETH-UCY test scene (default: the run's; one run only)")
-    nv.add_argument("--paths", type=int, default=100)
-    nv.add_argument("--samples", type=int, default=2000)
-    nv.add_argument("--repeats", type=int, default=5)
+    nv.add_argument("--paths", type=_positive_int, default=100)
+    nv.add_argument("--samples", type=_positive_int, default=2000)
+    nv.add_argument("--repeats", type=_positive_int, default=5)
     nv.add_argument("--seed", type=int, default=0)
     nv.add_argument("--kde", default="per-step", choices=["per-step", "pooled"])
     nv.add_argument("--precision", choices=["fp32", "bf16"], help="sampling precision (default: the run's)")
     nv.add_argument("--control", default="box", choices=["box", "corridor"],
                     help="Bezier control points: uniform in the start-goal rectangle (box, default) or within "
                          "+-0.6 path lengths of the straight line (corridor)")
-    nv.add_argument("--max-scenes", type=int, help="simulate every n-th frame group, the smallest n giving at most "
-                    "this many scenes (default: all; for univ and zara2, where sampling dominates)")
+    nv.add_argument("--max-scenes", type=_positive_int,
+                    help="simulate every n-th frame group, the smallest n giving at most this many scenes "
+                         "(default: all; for univ and zara2, where sampling dominates)")
     nv.add_argument("--results", default="docs/results.md", help="results document whose navsim table gets "
                     "this row ('' to skip)")
     nv.add_argument("--no-compile", action="store_true",
@@ -226,7 +246,7 @@ def _reproduce(a) -> int:
 
     overrides = _overrides(a)
     command = "bitrap " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("bitrap") else None
-    seeds = tuple(int(s) for s in a.seeds.split(","))
+    seeds = _seed_list(a.seeds)
     if a.benchmark in ("jaad", "pie"):
         from bitrap.reproduce import reproduce_boxes
 
@@ -271,7 +291,9 @@ def _plot(a) -> int:
 
 
 def _predict(a) -> int:
-    from bitrap.predictor import Predictor, write_predictions
+    from bitrap.predictor import Predictor, check_output_name, write_predictions
+
+    check_output_name(a.out)  # before loading and predicting
 
     res = Predictor.load(a.model, device=a.device).predict(a.tracks, samples=a.samples, seed=a.seed, fps=a.fps)
     write_predictions(res, a.out, a.tracks, a.fps, plot=a.plot)

@@ -7,6 +7,7 @@ are reported together. The resolved config travels with every run directory and 
 from __future__ import annotations
 
 import dataclasses
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -185,6 +186,10 @@ class Config:
              or self.model.input_dim == BOX_FEATURES[self.data.box_features],
              "model.input_dim", self.model.input_dim,
              f"{BOX_FEATURES.get(self.data.box_features)} for data.box_features={self.data.box_features}"),
+            (self.data.t_obs >= 2, "data.t_obs", self.data.t_obs, ">= 2 (a velocity needs two observed steps)"),
+            (self.data.t_fut >= 1, "data.t_fut", self.data.t_fut, ">= 1"),
+            (self.data.dt > 0, "data.dt", self.data.dt, "> 0 seconds"),
+            (self.data.frame_step >= 1, "data.frame_step", self.data.frame_step, ">= 1"),
             (1 <= self.data.min_history <= self.data.t_obs, "data.min_history", self.data.min_history,
              f"1..{self.data.t_obs}"),
             (self.model.variant in ("bitrap_np", "bitrap_gmm", "bitrap_d", "trap_np", "lstm"), "model.variant",
@@ -196,7 +201,19 @@ class Config:
             (self.run.precision in ("fp32", "bf16"), "run.precision", self.run.precision, "fp32 | bf16"),
             (self.run.select_metric in ("ade", "fde"), "run.select_metric", self.run.select_metric,
              "ade | fde"),
+            *[(getattr(self.model, k) > 0, f"model.{k}", getattr(self.model, k), "> 0")
+              for k in ("input_dim", "output_dim", "hidden", "latent", "future_hidden", "decoder_input",
+                        "components")],
+            (all(w > 0 for w in self.model.mlp), "model.mlp", self.model.mlp, "widths > 0"),
             (self.optim.batch_size > 0, "optim.batch_size", self.optim.batch_size, "> 0"),
+            (self.optim.lr > 0, "optim.lr", self.optim.lr, "> 0"),
+            (self.optim.epochs >= 1, "optim.epochs", self.optim.epochs, ">= 1"),
+            (self.optim.min_steps >= 0, "optim.min_steps", self.optim.min_steps, ">= 0"),
+            (self.run.eval_samples >= 1, "run.eval_samples", self.run.eval_samples, ">= 1"),
+            (self.run.threads >= 0, "run.threads", self.run.threads, ">= 0 (0 = torch's default)"),
+            (self.run.max_steps >= 0, "run.max_steps", self.run.max_steps, ">= 0 (0 = all epochs)"),
+            (re.fullmatch(r"auto|cpu|cuda(:\d+)?|mps", self.run.device) is not None, "run.device", self.run.device,
+             "auto | cpu | cuda | cuda:N | mps"),
             (self.run.val_max_windows >= 0, "run.val_max_windows", self.run.val_max_windows, ">= 0 (0 = all)"),
             (self.model.k_train > 0, "model.k_train", self.model.k_train, "> 0"),
             (self.model.gmm_sample in ("feedback", "fresh"), "model.gmm_sample", self.model.gmm_sample,
@@ -301,7 +318,10 @@ def set_dotted(d: dict, assignment: str) -> None:
         node = node.setdefault(p, {})
         if not isinstance(node, dict):
             raise ConfigError(f"--set {assignment!r}: {p} is not a section")
-    node[parts[-1]] = yaml.safe_load(raw) if raw.strip() else ""
+    try:
+        node[parts[-1]] = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as e:
+        raise ConfigError(f"--set {assignment!r}: the value is not valid YAML ({e})") from None
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
@@ -313,9 +333,14 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
         if not path.is_file():
             raise ConfigError(f"{path}: config file not found")
         try:
-            d = yaml.safe_load(path.read_text()) or {}
+            d = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
         except yaml.YAMLError as e:
             raise ConfigError(f"{path}: invalid YAML: {e}") from None
+        except UnicodeDecodeError as e:
+            raise ConfigError(f"{path}: not a UTF-8 text file (byte {e.start}: {e.reason})") from None
+        if not isinstance(d, dict):
+            raise ConfigError(f"<top> ({path}): expected a mapping of sections (data:, model:, ...), "
+                              f"got a {type(d).__name__}")
         origin = str(path)
     for a in overrides or []:
         set_dotted(d, a)

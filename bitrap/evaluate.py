@@ -81,7 +81,7 @@ def kde_nll_of_model(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: i
             "nll_samples": samples, "nll_seconds_sampling": round(t_sample, 1), "nll_seconds_kde": round(t_kde, 1)}
 
 
-def every_nth(windows, at_most: int | None):
+def every_nth(windows: TrajWindows | BoxWindows, at_most: int | None) -> tuple[int, TrajWindows | BoxWindows]:
     """(stride, windows[::stride]) for the smallest stride keeping at most ``at_most`` windows
     (None or 0: all windows, stride 1)."""
     stride = 1 if not at_most else max(1, -(-len(windows) // at_most))

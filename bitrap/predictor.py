@@ -16,6 +16,7 @@ import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -28,6 +29,14 @@ from bitrap.data.features import backward_derivatives
 from bitrap.device import Compiled, resolve_device
 from bitrap.evaluate import sample_futures
 from bitrap.models import BiTraPGMM
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from bitrap.models.bitrap import BiTraP
+    from bitrap.models.lstm import LSTMEncoderDecoder
+
+    Tracks = np.ndarray | pd.DataFrame | str | os.PathLike
 
 log = logging.getLogger("bitrap.predictor")
 
@@ -49,8 +58,10 @@ class PredictionResult:
 class Predictor:
     """A trained model with its protocol, ready to predict from observed tracks."""
 
-    def __init__(self, model, cfg: Config, dt: float, device: str = "cpu", precision: str | None = None,
-                 compile: bool = False):
+    def __init__(self, model: BiTraP | BiTraPGMM | LSTMEncoderDecoder, cfg: Config, dt: float, device: str = "cpu",
+                 precision: str | None = None, compile: bool = False):
+        """Wrap a model in eval mode with its run config and step ``dt`` (s); :meth:`load` builds one
+        from a checkpoint. ``precision`` and ``compile`` as in :meth:`load`."""
         self.model, self.cfg, self.dt = model, cfg, dt
         self.device = resolve_device(device)
         self.model.to(self.device).eval()
@@ -73,6 +84,9 @@ class Predictor:
         (docs/benchmarks.md). ``compile=True`` samples through ``torch.compile`` (same draws; falls
         back to eager code, with a warning, where no compiler works)."""
         model, cfg, meta = load_model(source, checkpoint)
+        if cfg.data.source in ("jaad", "pie"):
+            raise ValueError(f"{source}: a first-person box model (data.source={cfg.data.source!r}); Predictor "
+                             "takes bird's-eye models of x, y positions in metres")
         if cfg.data.protocol != "honest":
             log.warning("%s was trained with data.protocol=%r, whose inputs read future positions; its "
                         "predictions from observed tracks alone are not what it was trained for",
@@ -89,7 +103,7 @@ class Predictor:
         """Fewest observed steps the model was trained with."""
         return self.cfg.data.min_history
 
-    def predict(self, tracks, samples: int = 20, seed: int | None = None, fps: float | None = None,
+    def predict(self, tracks: Tracks, samples: int = 20, seed: int | None = None, fps: float | None = None,
                 max_gap: float | None = None) -> PredictionResult:
         """Predict every agent of ``tracks`` with enough history.
 
@@ -139,7 +153,7 @@ def _is_dataframe(x) -> bool:
     return type(x).__name__ == "DataFrame" and hasattr(x, "columns")
 
 
-def tracks_from_table(table, fps: float, dt: float, t_obs: int, min_history: int,
+def tracks_from_table(table: pd.DataFrame | str | os.PathLike, fps: float, dt: float, t_obs: int, min_history: int,
                       max_gap: float) -> tuple[list, list[np.ndarray], dict]:
     """Per agent, the last observed steps resampled at ``dt``, ending at the agent's last detection.
 
@@ -147,12 +161,17 @@ def tracks_from_table(table, fps: float, dt: float, t_obs: int, min_history: int
     """
     import pandas as pd
 
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps={fps!r}: expected a positive frame rate (frames per second of 'frame')")
     name = str(table) if isinstance(table, (str, os.PathLike)) else "table"
     if isinstance(table, (str, os.PathLike)):
         path = Path(table)
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such tracks file")
-        table = pd.read_csv(path)
+        try:
+            table = pd.read_csv(path)
+        except (ValueError, UnicodeDecodeError, pd.errors.ParserError) as e:
+            raise ValueError(f"{path}: not a readable frame,agent,x,y CSV ({e})") from None
     missing = {"frame", "agent", "x", "y"} - set(table.columns)
     if missing:
         raise ValueError(f"{name}: missing column(s) {sorted(missing)}; expected frame, agent, x, y "
@@ -206,6 +225,9 @@ class OnlinePredictor:
 
     def __init__(self, predictor: Predictor, samples: int = 20, timeout: float = 2.0, seed: int = 0,
                  max_gap: float | None = None):
+        """``samples`` futures per agent and update; agents unseen for ``timeout`` s are dropped; the n-th
+        update (from 1) samples with seed ``seed + n`` (reproducible runs); detections further apart than ``max_gap``
+        s (default 2 dt) are not interpolated across."""
         self.predictor, self.samples, self.timeout, self.seed = predictor, samples, timeout, seed
         self.max_gap = max_gap if max_gap is not None else 2 * predictor.dt
         self._tracks: dict = {}  # agent id -> list of (time, x, y)
@@ -275,6 +297,14 @@ def _histories_from_tracks(tracks: dict, dt: float, t_obs: int, min_history: int
     return ids, hist, skipped
 
 
+def check_output_name(out: str | os.PathLike) -> Path:
+    """``out`` as a Path if it names a .csv or .npz file, else ValueError."""
+    out = Path(out)
+    if out.suffix not in (".npz", ".csv"):
+        raise ValueError(f"--out {out}: expected a .csv or .npz file name")
+    return out
+
+
 def write_predictions(result: PredictionResult, out: str | os.PathLike, tracks: str | os.PathLike | None = None,
                       fps: float | None = None, plot: str | os.PathLike | None = None) -> Path:
     """Save a result as long CSV (frame, agent, sample, x, y) or .npz; optionally plot it.
@@ -283,9 +313,7 @@ def write_predictions(result: PredictionResult, out: str | os.PathLike, tracks: 
     """
     import pandas as pd
 
-    out = Path(out)
-    if out.suffix not in (".npz", ".csv"):
-        raise ValueError(f"--out {out}: expected a .csv or .npz file name")
+    out = check_output_name(out)
     n, k, t, _ = result.futures.shape
     with atomic_path(out) as tmp:
         if out.suffix == ".npz":

@@ -170,7 +170,11 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
     train = train if train is not None else load_split(cfg.data, "train", cfg.run.seed)
     val = val if val is not None else load_split(cfg.data, "val", cfg.run.seed)
     if len(train) == 0 or len(val) == 0:
-        raise ValueError(f"empty split: {len(train)} training and {len(val)} validation windows")
+        hint = (f"; with data.source=csv, check data.frame_step={cfg.data.frame_step} against the frame ids"
+                if cfg.data.source == "csv" else "")
+        raise ValueError(f"empty split: {len(train)} training and {len(val)} validation windows from "
+                         f"data.source={cfg.data.source!r} (root {cfg.data.root or '$BITRAP_DATA'}); a window needs "
+                         f"a track of data.t_obs + data.t_fut = {cfg.data.t_obs + cfg.data.t_fut} steps{hint}")
     n_val = len(val)
     stride, val = every_nth(val, cfg.run.val_max_windows)
     val_of = f" (every {ordinal(stride)} of {n_val})" if stride > 1 else ""

@@ -54,8 +54,10 @@ def test_predictor_compile_predicts_what_eval_samples(tiny_np_run):
     w = load_split(cfg.data, "test", cfg.run.seed)
     obs = w.obs[:20].astype(np.float64)
     ref = Predictor.load(tiny_np_run).predict(obs, samples=9, seed=3)
-    out = Predictor.load(tiny_np_run, compile=True).predict(obs, samples=9, seed=3)
+    fast = Predictor.load(tiny_np_run, compile=True)
+    out = fast.predict(obs, samples=9, seed=3)
     np.testing.assert_allclose(out.futures, ref.futures, atol=1e-4)
+    assert not fast.sampler._failed  # compiled for real, not the eager fallback compared with itself
 
 
 def test_bf16_on_a_cpu_without_bf16_hardware_warns_once(monkeypatch):

@@ -51,6 +51,8 @@ def test_every_shipped_config_loads(path):
     "optim.batch_size=0", "model.k_train=0", "model.gmm_sample=mean", "model.mi_on=both",
     "model.encoder_dropout=1.0", "distill.samples=0", "distill.weight=-0.5",
     "model.forward_z=true", "model.logit_center=true", "model.test_logit_clip=false",
+    "data.t_obs=1", "data.t_fut=0", "data.dt=0.0", "data.frame_step=0", "model.hidden=0", "model.components=0",
+    "model.latent=-1", "optim.lr=0.0", "optim.epochs=0", "run.eval_samples=0", "run.device=gpu", "run.max_steps=-1",
 ])
 def test_each_out_of_range_value_is_named(override):
     """Every check of Config.validate names its field and the value given (variant bitrap_np by default)."""
@@ -68,6 +70,30 @@ def test_wrong_shapes_of_config_are_named(tmp_path):
     p.write_text("- 1\n- 2\n")
     with pytest.raises(ConfigError, match="<top>.*expected a mapping"):
         load_config(p)
+    with pytest.raises(ConfigError, match="<top>.*expected a mapping"):  # also with overrides on top
+        load_config(p, ["optim.lr=0.1"])
+
+
+def test_unparsable_override_and_non_utf8_file_are_named(tmp_path):
+    with pytest.raises(ConfigError, match=r"--set 'model.mlp=\[32,': the value is not valid YAML"):
+        load_config(None, ["model.mlp=[32,"])
+    p = tmp_path / "latin1.yaml"
+    p.write_bytes("# caf\xe9\ndata: {}\n".encode("latin-1"))
+    with pytest.raises(ConfigError, match=r"latin1\.yaml: not a UTF-8 text file"):
+        load_config(p)
+
+
+def test_unknown_or_absent_device_is_a_value_error():
+    import torch
+
+    from bitrap.device import resolve_device
+
+    with pytest.raises(ValueError, match="--device 'gpu': expected auto, cpu, cuda or cuda:N"):
+        resolve_device("gpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="--device cuda: CUDA is not available"):
+            resolve_device("cuda")
+    assert resolve_device("cpu").type == "cpu"
     with pytest.raises(ConfigError, match="model.mlp=5: expected a list"):
         load_config(None, ["model.mlp=5"])
     with pytest.raises(ConfigError, match="lr is not a section"):

@@ -169,6 +169,9 @@ def test_compiled_kernels_give_the_eager_scores():
     eager = Clouds(samples).scores(paths)
     compiled = Clouds(samples, compiled=True).scores(paths)
     np.testing.assert_allclose(compiled, eager, rtol=0, atol=1e-12)
+    from bitrap.navsim import _kernels, kernel_log_sum
+
+    assert _kernels(True)["exact"] is not kernel_log_sum  # compiled for real, not the eager fallback
     assert (eager > SCORE_FLOOR).sum() > 10
 
 
@@ -235,6 +238,7 @@ def test_navsim_end_to_end_on_simulated_walkers(tmp_path, tiny_overrides):
     assert saved["model"] == "bitrap_np_h32"  # the tiny model is 32 wide: its rows are not the paper width's
     for key in ("spcr", "spcr_random", "auc", "ap40"):
         assert set(saved[key]) == {"mean", "std"}
+        assert 0 <= saved[key]["mean"] <= 1 and saved[key]["std"] >= 0, (key, saved[key])
     assert (tmp_path / "nav" / "navsim_roc.png").is_file() and (tmp_path / "nav" / "navsim_pr.png").is_file()
 
 

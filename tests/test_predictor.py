@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -59,6 +61,13 @@ def test_bad_inputs_give_clear_errors(run, tmp_path, caplog):
     back = pd.DataFrame({"frame": [2, 1], "agent": [1, 1], "x": [0.0, 1.0], "y": [0.0, 1.0]})
     with pytest.raises(ValueError, match="not strictly increasing"):
         p.predict(back, fps=2.5)
+    for fps in (0.0, -2.5, float("nan")):
+        with pytest.raises(ValueError, match="expected a positive frame rate"):
+            p.predict(back, fps=fps)
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")
+    with pytest.raises(ValueError, match=r"empty\.csv: not a readable frame,agent,x,y CSV"):
+        p.predict(empty, fps=2.5)
     pixels = np.cumsum(np.full((2, 8, 2), 40.0), axis=1)  # 100 px/s-like steps
     p.predict(pixels, samples=2, seed=0)
     assert "look like pixel coordinates" in caplog.text
@@ -102,3 +111,24 @@ def test_cli_predict_csv_npz_and_plot(run, tmp_path, capsys):
     assert z["futures"].shape == (5, 20, 12, 2) and list(z["agent_ids"]) == ["0", "1", "2", "3", "4"]
     assert main(["predict", "--model", str(run), "--tracks", str(csv), "--out", str(tmp_path / "p.txt")]) == 2
     assert "expected a .csv or .npz" in capsys.readouterr().err
+    # the output name is checked before the model is even looked for
+    assert main(["predict", "--model", str(tmp_path / "nowhere"), "--tracks", str(csv), "--out", "p.txt"]) == 2
+    assert "expected a .csv or .npz" in capsys.readouterr().err
+    assert main(["predict", "--model", str(run), "--tracks", str(csv), "--out", str(out), "--device", "gpu"]) == 2
+    assert "--device 'gpu': expected auto, cpu, cuda or cuda:N" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["predict", "--model", str(run), "--tracks", str(csv), "--out", str(out), "--samples", "0"])
+    assert "--samples: 0: expected a positive integer" in capsys.readouterr().err
+
+
+def test_box_models_are_refused_by_the_bird_eye_predictor(tmp_path):
+    from bitrap.checkpoint import save_checkpoint
+    from bitrap.config import load_config
+    from bitrap.models import build_model
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "jaad" / "bitrap_np.yaml",
+                      ["model.hidden=16", "model.decoder_input=16", "model.latent=4", "model.future_hidden=8",
+                       "model.mlp=[8]"])
+    save_checkpoint(tmp_path / "checkpoints", "best", build_model(cfg.model, cfg.data.t_fut), cfg, {"dt": 1 / 30})
+    with pytest.raises(ValueError, match=r"a first-person box model \(data.source='jaad'\)"):
+        Predictor.load(tmp_path)

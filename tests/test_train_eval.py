@@ -125,6 +125,13 @@ def test_broken_checkpoints_are_refused_with_the_file_named(tmp_path, tiny_overr
     save_file(tensors, str(weights), metadata=stamp)  # same save stamp, one tensor short
     with pytest.raises(ValueError, match=rf"weights do not fit .*missing \[{dropped!r}"):
         load_model(run)
+    sidecar.write_text(json.dumps({"epoch": 0}))
+    with pytest.raises(ValueError, match=r"best\.json: no 'config' mapping"):
+        load_model(run)
+    sidecar.write_text(good)
+    weights.write_bytes(b"version https://git-lfs.github.com/spec/v1\noid sha256:0\nsize 1\n")  # an LFS pointer
+    with pytest.raises(ValueError, match=r"best\.safetensors: not a readable safetensors file"):
+        load_model(run)
     sidecar.unlink()
     with pytest.raises(FileNotFoundError, match=r"no checkpoint \(expected best.safetensors and best.json\)$"):
         load_model(run)
@@ -176,6 +183,10 @@ def test_cli_train_eval(tmp_path, tiny_overrides, capsys):
     assert "--figures: only for eth_ucy" in capsys.readouterr().err
     assert main(["reproduce", "pie", "--scenes", "hotel", "--nll-precision", "bf16", "--out", str(tmp_path / "r")]) == 2
     assert "--scenes, --nll-precision: only for eth_ucy, not pie" in capsys.readouterr().err
+    assert main(["reproduce", "eth_ucy", "--seeds", "0,a", "--out", str(tmp_path / "r")]) == 2
+    assert "--seeds '0,a': expected comma-separated integers" in capsys.readouterr().err
+    assert main(["eval", str(run), "--device", "gpu"]) == 2
+    assert "--device 'gpu'" in capsys.readouterr().err
 
 
 def test_legacy_protocol_is_kept_by_eval(tmp_path, tiny_overrides):

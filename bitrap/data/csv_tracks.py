@@ -31,8 +31,11 @@ def load_csv_split(root: str | Path, split: str, frame_step: int, dt: float, pro
         raise FileNotFoundError(f"{folder}: no .csv files")
     parts = []
     for f in files:
-        with open(f) as fh:
-            header = [c.strip() for c in fh.readline().strip().split(",")]
+        try:
+            with open(f, encoding="utf-8") as fh:
+                header = [c.strip() for c in fh.readline().strip().split(",")]
+        except UnicodeDecodeError as e:
+            raise DataFormatError(f"{f}: not a UTF-8 text file (byte {e.start}: {e.reason})") from None
         if header != HEADER:
             raise DataFormatError(f"{f}:1: expected the header {','.join(HEADER)}, got {','.join(header)!r}")
         tracks = read_track_file(f, frame_step=frame_step, delimiter=",", skip_header=True)

@@ -52,6 +52,8 @@ def read_track_file(path: Path, frame_step: int = FRAME_STEP, delimiter: str | N
         text = path.read_text()
     except OSError as e:
         raise DataFormatError(f"{path}: cannot read ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise DataFormatError(f"{path}: not a UTF-8 text file (byte {e.start}: {e.reason})") from None
     rows, line_of = [], {}
     lines = text.splitlines()
     for lineno, line in enumerate(lines[1:] if skip_header else lines, start=2 if skip_header else 1):

@@ -27,6 +27,7 @@ from __future__ import annotations
 import os
 import time
 import zipfile
+import zlib
 from collections import Counter
 from pathlib import Path, PurePosixPath
 
@@ -77,6 +78,14 @@ def open_zip(path: Path) -> zipfile.ZipFile:
         raise DataFormatError(f"{path}: not a readable zip file ({e})") from None
 
 
+def read_member(zf: zipfile.ZipFile, member: str, zpath: Path) -> bytes:
+    """The bytes of ``member``; DataFormatError naming the zip and the member if it is corrupt."""
+    try:
+        return zf.read(member)
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as e:
+        raise DataFormatError(f"{zpath}:{member}: corrupt zip member ({e})") from None
+
+
 def split_videos(root: str | os.PathLike, split: str, split_name: str = "default") -> tuple[list[str], Path]:
     """The sorted video names of ``split`` in ``split_ids/<split_name>/``, and the list file read."""
     if split not in SPLITS:
@@ -112,7 +121,7 @@ def _read_jaad(root: str | os.PathLike, split: str, split_name: str) -> tuple[li
             if member is None:
                 raise DataFormatError(f"{zpath}: video {video!r} is listed in {list_file} but the zip has no "
                                       f"member {video}.xml (expected annotations/{video}.xml)")
-            got, size = read_cvat_tracks(zf.read(member), f"{zpath}:{member}", video, LABELS,
+            got, size = read_cvat_tracks(read_member(zf, member, zpath), f"{zpath}:{member}", video, LABELS,
                                          drop_outside=False, counts=counts)
             groups = [t for t in got if GROUP_MARK in t.ped_id]
             people_ids += len(groups)

@@ -43,7 +43,7 @@ from bitrap.data.boxes import (
     read_cvat_tracks,
 )
 from bitrap.data.eth_ucy import DataFormatError
-from bitrap.data.jaad import check_root, open_zip
+from bitrap.data.jaad import check_root, open_zip, read_member
 
 SPLIT_SETS = {"train": ("set01", "set02", "set04"), "val": ("set05", "set06"), "test": ("set03",)}
 SPLITS = tuple(SPLIT_SETS)
@@ -104,7 +104,7 @@ def _read_pie(root: str | os.PathLike, split: str) -> tuple[list[BoxTrack], dict
                                   f"e.g. {missing[0]} (expected annotations/{missing[0]}_annt.xml)")
         for video in sorted(members):
             member = members[video]
-            got, size = read_cvat_tracks(zf.read(member), f"{zpath}:{member}", video, LABELS,
+            got, size = read_cvat_tracks(read_member(zf, member, zpath), f"{zpath}:{member}", video, LABELS,
                                          drop_outside=True, counts=counts)
             if size is not None:
                 sizes[f"{size[0]}x{size[1]}"] += 1

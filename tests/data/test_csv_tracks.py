@@ -33,6 +33,9 @@ def test_csv_errors_name_file_and_line(tmp_path):
     bad.write_text("frame,agent,x,y,z\n0,1,0,0,0\n")
     with pytest.raises(DataFormatError, match=r"a.csv:1: expected the header frame,agent,x,y"):
         load_csv_split(tmp_path, "test", 1, 0.1)
+    bad.write_bytes(b"fr\xe2me,agent,x,y\n0,1,0,0\n")
+    with pytest.raises(DataFormatError, match=r"a.csv: not a UTF-8 text file"):
+        load_csv_split(tmp_path, "test", 1, 0.1)
     bad.write_text("frame,agent,x,y\n0,1,0,0\n1,1,nan,0\n")
     with pytest.raises(DataFormatError, match=r"a.csv:3: NaN"):
         load_csv_split(tmp_path, "test", 1, 0.1)

@@ -58,6 +58,9 @@ def test_missing_scene_and_folder(tmp_path):
     (tmp_path / "dir.txt").mkdir()
     with pytest.raises(DataFormatError, match="dir.txt: cannot read"):
         read_track_file(tmp_path / "dir.txt")
+    (tmp_path / "latin1.txt").write_bytes(b"0\t1\t0.5\t1.0\n10\t1\t0.6\xe9\t1.1\n")
+    with pytest.raises(DataFormatError, match=r"latin1\.txt: not a UTF-8 text file \(byte 20"):
+        read_track_file(tmp_path / "latin1.txt")
 
 
 def test_no_data_root_says_how_to_give_one(monkeypatch):
@@ -87,5 +90,5 @@ def test_window_counts_and_ids(tmp_path):
 def test_real_test_window_counts(data_root):
     # Standard full-history 8+12 test windows of the Trajectron++ split.
     expected = {"eth": 364, "hotel": 1197, "univ": 24334, "zara1": 2356, "zara2": 5910}
-    for scene in ("eth", "hotel", "zara1"):
-        assert len(load_eth_ucy(data_root / "eth_ucy", scene, "test")) == expected[scene]
+    for scene, count in expected.items():
+        assert len(load_eth_ucy(data_root / "eth_ucy", scene, "test")) == count, scene

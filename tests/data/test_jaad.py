@@ -227,6 +227,21 @@ def test_broken_xml_names_member(tmp_path):
         load_jaad(root, "train")
 
 
+def test_corrupt_zip_member_names_it(tmp_path):
+    v1 = video_xml("video_0001", [track_xml("ped", "0_1_1", range(0, 70))])
+    root = make_jaad(tmp_path, {"video_0001": v1}, {"train": ["video_0001"]})
+    zpath = root / "annotations.zip"
+    with zipfile.ZipFile(zpath) as zf:
+        info = zf.getinfo("annotations/video_0001.xml")
+    data = bytearray(zpath.read_bytes())
+    start = info.header_offset + 30 + len(info.filename) + len(info.extra)  # local header, then the data
+    for i in range(start + 10, start + 40):
+        data[i] ^= 0xFF
+    zpath.write_bytes(bytes(data))
+    with pytest.raises(DataFormatError, match=r"annotations\.zip:annotations/video_0001\.xml: corrupt zip member"):
+        load_jaad(root, "train")
+
+
 @pytest.mark.parametrize("box, needle", [
     ('<box frame="3" xtl="1" ytl="2" xbr="3">', r"track #0 \(id 0_1_1\): <box frame='3'> lacks attribute 'ybr'"),
     ('<box frame="3" xtl="a" ytl="2" xbr="3" ybr="4">', r"track #0 \(id 0_1_1\): <box frame='3'> has a non-numeric"),

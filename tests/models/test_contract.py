@@ -60,7 +60,10 @@ def test_same_seed_same_output_in_eval_mode(variant):
         a = model(batch.x, batch.obs_len, samples=4).traj
         torch.manual_seed(3)
         b = model(batch.x, batch.obs_len, samples=4).traj
+        torch.manual_seed(4)
+        c = model(batch.x, batch.obs_len, samples=4).traj
     torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert torch.equal(a, c) != model.stochastic  # another seed, other samples, unless deterministic
 
 
 @pytest.mark.parametrize("variant", VARIANTS)

@@ -74,7 +74,9 @@ def test_bi_loss_switch_and_finite_gradients():
     b = without.loss(batch(), 0, cfg.optim)
     assert "bwd_nll" in a and "bwd_nll" not in b
     a["loss"].backward()
-    assert all(torch.isfinite(p.grad).all() for p in with_bi.parameters() if p.grad is not None)
+    grads = [p.grad for p in with_bi.parameters() if p.grad is not None]
+    assert len(grads) > 0.8 * len(list(with_bi.parameters()))  # the loss reaches (almost) every parameter
+    assert all(torch.isfinite(g).all() for g in grads) and any(g.abs().sum() > 0 for g in grads)
 
 
 def test_most_likely_path_and_zclip_ramp():
