@@ -33,6 +33,7 @@ import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -40,6 +41,9 @@ import torch
 from bitrap.atomic import write_text_atomic
 from bitrap.data.batch import TrajWindows
 from bitrap.kde import kernel_covariance
+
+if TYPE_CHECKING:
+    from bitrap.config import ModelConfig
 
 SCORE_FLOOR = -20.0
 COLLISION_RADIUS = 0.2  # metres
@@ -646,7 +650,7 @@ def run_navsim(run_dir: str | Path, out: str | Path, scene: str | None = None, n
 
 
 # -- results table --------------------------------------------------------------------------------
-def model_label(m) -> str:
+def model_label(m: ModelConfig) -> str:
     """The variant, plus the widths where they differ from the paper's 256 (``bitrap_np_bwd32``)."""
     label = m.variant
     if m.hidden != 256:

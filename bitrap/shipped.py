@@ -15,10 +15,14 @@ import json
 import os
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from safetensors.torch import save_file
 
 from bitrap.atomic import atomic_path, write_text_atomic
+
+if TYPE_CHECKING:
+    from bitrap.config import Config
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 
@@ -93,7 +97,7 @@ def ship_run(run_dir: str | os.PathLike, name: str, out_dir: str | os.PathLike =
     return path
 
 
-def model_card(card: dict, cfg) -> str:
+def model_card(card: dict, cfg: Config) -> str:
     """The model card as Markdown."""
     v16, v32, v32s = card.get("val_fp16", {}), card.get("val_fp32", {}), card.get("val_fp32_seed0", {})
     latent = {"bitrap_gmm": f"{cfg.model.components}-way categorical latent",

@@ -82,7 +82,7 @@ def _setup_logging(run_dir: Path) -> logging.Handler:
     return handler
 
 
-def validate(model, windows: TrajWindows, cfg: Config, device: torch.device) -> dict:
+def validate(model: torch.nn.Module, windows: TrajWindows, cfg: Config, device: torch.device) -> dict:
     """Best-of-K ADE/FDE on validation windows, with a fixed sampling seed."""
     pred = sample_futures(model, windows, cfg.run.eval_samples, seed=12345, device=device,
                           precision=cfg.run.precision)

@@ -96,7 +96,7 @@ class BoxWindows(WindowsLike):
     def obs_len(self) -> np.ndarray:
         return np.full(len(self), self.t_obs, dtype=np.int64)  # every window has its full history
 
-    def batch(self, index: np.ndarray | slice, device="cpu") -> TrajBatch:
+    def batch(self, index: np.ndarray | slice, device: torch.device | str = "cpu") -> TrajBatch:
         """Model-ready tensors: x (B, T_obs, 4) boxes as centre/size divided by the image size
         (PROTOCOLS: the NP configuration's [0, 1] normalisation), y (B, T_fut, 4) the future in the
         same unit relative to the last observed box, last_pos (B, 4) that box.
