@@ -197,14 +197,24 @@ def test_legacy_protocol_is_kept_by_eval(tmp_path, tiny_overrides):
 
 
 @pytest.mark.parametrize("variant", ["bitrap_np", "bitrap_gmm"])
-def test_plot_run_writes_pngs(tmp_path, tiny_overrides, variant):
+def test_plot_run_writes_pngs(tmp_path, tiny_overrides, variant, monkeypatch):
+    import bitrap.plot
     from bitrap.api import plot_run
 
+    ellipses = []
+    draw = bitrap.plot._ellipse
+    monkeypatch.setattr(bitrap.plot, "_ellipse", lambda ax, mean, cov, alpha, color: (
+        ellipses.append((mean, cov, alpha)), draw(ax, mean, cov, alpha, color)))
     run = tmp_path / variant
     fit(load_config(None, [*tiny_overrides, f"model.variant={variant}", "model.components=3",
                            "optim.epochs=1"]), run, progress=False)
     paths = plot_run(run, "test", tmp_path / "plots", agents=2, samples=5)
     assert len(paths) == 2 and all(p.suffix == ".png" and p.stat().st_size > 10_000 for p in paths)
+    # the GMM's goal mixture is drawn: one 2-sigma ellipse per component and agent, opacity by weight
+    assert len(ellipses) == (2 * 3 if variant == "bitrap_gmm" else 0)
+    assert all(0.05 <= a <= 0.65 + 1e-6 and np.all(np.linalg.eigvalsh(c) > 0) for _, c, a in ellipses)
+    if ellipses:  # each agent's heaviest component is the most opaque
+        assert [max(a for _, _, a in ellipses[i:i + 3]) for i in (0, 3)] == pytest.approx([0.65, 0.65])
 
 
 def test_reproduce_adds_nll_in_its_own_precision_and_writes_the_table(tmp_path, tiny_overrides):
