@@ -7,10 +7,18 @@ import pytest
 from bitrap.bench import read_notes, run_bench
 
 
-def test_sections_merge_into_the_existing_figures(tmp_path):
+def test_sections_merge_into_the_existing_figures(tmp_path, monkeypatch):
+    import bitrap.bench
+
+    # One of the six online timings is measured for real (the small model in fp32); the others,
+    # emulated bf16 and the paper width among them, would only make the test slow.
+    real = bitrap.bench.online_update_ms
+    monkeypatch.setattr(bitrap.bench, "online_update_ms", lambda threads, repeats, **kw: (
+        real(threads, repeats, **kw) if (kw.get("hidden"), kw.get("precision")) == (32, "fp32") else 7.0))
     out = tmp_path / "bench.md"
     out.with_suffix(".json").write_text(json.dumps({"machine": {}, "train_step_ms": {"bitrap_np_goal_fp32": 91.0}}))
     res = run_bench(out, threads=1, repeats=2, sections=("online",))
+    assert res["online_ms"]["32_fp32"] != 7.0
     assert res["train_step_ms"] == {"bitrap_np_goal_fp32": 91.0}  # kept from the earlier run
     assert set(res["online_ms"]) == {f"{h}_{p}" for h in (256, 64, 32) for p in ("fp32", "bf16")}
     assert "online" in res["measured"]
