@@ -301,11 +301,17 @@ def test_batched_simulation_equals_the_repeat_by_repeat_loop(kde):
         assert rep_got["curves"] == curves(lab, s)
 
 
-def test_navsim_command_runs_several_runs_in_one_process(tmp_path, tiny_np_run, capsys):
+def test_navsim_command_runs_several_runs_in_one_process(tmp_path, tiny_np_run, capsys, monkeypatch):
     import json
     import shutil
 
+    import bitrap.plot
     from bitrap.cli import main
+
+    # The figures are checked by the end-to-end test above; drawing them here only costs time.
+    curves = []
+    monkeypatch.setattr(bitrap.plot, "plot_navsim_curves", lambda result, out: curves.append(out.name))
+    monkeypatch.setattr(bitrap.plot, "plot_navsim_scene", lambda *args: None)
 
     a, b = tmp_path / "eth", tmp_path / "hotel"
     shutil.copytree(tiny_np_run, a)
@@ -318,6 +324,7 @@ def test_navsim_command_runs_several_runs_in_one_process(tmp_path, tiny_np_run, 
         saved = json.loads((tmp_path / "nav" / name / "navsim.json").read_text())
         assert saved["scenes"] > 0 and saved["run_dir"] == str(tmp_path / name)
     assert "bitrap_np_h32" in results.read_text()
+    assert curves == ["eth", "hotel"]  # each run's figures go to its own folder
     assert main([*args, "--scene", "hotel"]) == 2
     assert "--scene works with one run directory only" in capsys.readouterr().err
     twin = tmp_path / "other" / "eth"  # same folder name as `a`: both outputs would go to nav/eth
