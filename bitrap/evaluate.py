@@ -109,16 +109,7 @@ def evaluate_run(run_dir: str | os.PathLike, split: str = "test", samples: int =
     most that many; ``nll_stride`` and ``nll_agents`` in the report). ``precision`` overrides the
     run's (fp32 | bf16) for sampling.
     """
-    model, cfg, meta = load_model(run_dir, checkpoint)
-    if precision is not None:
-        if precision not in ("fp32", "bf16"):
-            raise ValueError(f"precision={precision!r}: expected fp32 or bf16")
-        cfg.run.precision = precision
-    if data_root is not None:
-        cfg.data.root = data_root
-    dev = resolve_device(device)
-    model.to(dev)
-    windows = load_split(cfg.data, split, seed=cfg.run.seed)
+    model, cfg, meta, dev, windows = _load_for_eval(run_dir, split, checkpoint, device, data_root, precision)
     t0 = time.perf_counter()
     pred = sample_futures(model, windows, samples, seed, device=dev, precision=cfg.run.precision,
                           progress=progress)
@@ -136,15 +127,44 @@ def evaluate_run(run_dir: str | os.PathLike, split: str = "test", samples: int =
     if isinstance(model, BiTraPGMM):
         result.update({f"{k}_ml": v for k, v in ade_fde(most_likely_paths(model, windows, dev), windows.fut).items()})
     if nll:
-        stride, scored = every_nth(windows, nll_max_agents)
-        result.update(kde_nll_of_model(model, scored, nll_samples, seed, dev, cfg.run.precision,
-                                       progress=progress))
-        result.update(nll_stride=stride, nll_agents=len(scored))
+        result.update(_nll_keys(model, cfg, windows, seed, dev, nll_samples, nll_max_agents, progress))
     if report is not None:
         write_text_atomic(Path(report), json.dumps(result, indent=2))
     if save_samples is not None:
         save_samples_npz(Path(save_samples), windows, pred)
     return result
+
+
+def nll_of_run(run_dir: str | os.PathLike, split: str = "test", seed: int = 0, checkpoint: str = "best",
+               device: str = "auto", progress: bool = True, nll_samples: int = 2000,
+               nll_max_agents: int | None = None, precision: str | None = None) -> dict:
+    """KDE-NLL alone: the keys ``evaluate_run(..., nll=True)`` adds (``anll``, ``fnll``,
+    ``nll_per_step``, ``nll_stride``, ``nll_agents``, timings), from the same draws, without the
+    best-of-K pass. For scoring the NLL after a report was written (``bitrap reproduce``)."""
+    model, cfg, _, dev, windows = _load_for_eval(run_dir, split, checkpoint, device, None, precision)
+    return _nll_keys(model, cfg, windows, seed, dev, nll_samples, nll_max_agents, progress)
+
+
+def _load_for_eval(run_dir: str | os.PathLike, split: str, checkpoint: str, device: str, data_root: str | None,
+                   precision: str | None) -> tuple:
+    """The run's model (on its device), config, checkpoint meta, device and ``split`` windows."""
+    model, cfg, meta = load_model(run_dir, checkpoint)
+    if precision is not None:
+        if precision not in ("fp32", "bf16"):
+            raise ValueError(f"precision={precision!r}: expected fp32 or bf16")
+        cfg.run.precision = precision
+    if data_root is not None:
+        cfg.data.root = data_root
+    dev = resolve_device(device)
+    model.to(dev)
+    return model, cfg, meta, dev, load_split(cfg.data, split, seed=cfg.run.seed)
+
+
+def _nll_keys(model: BiTraP | BiTraPGMM, cfg: Config, windows: TrajWindows | BoxWindows, seed: int,
+              dev: torch.device, nll_samples: int, nll_max_agents: int | None, progress: bool) -> dict:
+    stride, scored = every_nth(windows, nll_max_agents)
+    out = kde_nll_of_model(model, scored, nll_samples, seed, dev, cfg.run.precision, progress=progress)
+    return {**out, "nll_stride": stride, "nll_agents": len(scored)}
 
 
 @torch.no_grad()

@@ -2,7 +2,8 @@
 
 Runs live under ``<out>/eth_ucy/<model>-<protocol>/seed<seed>/<scene>``; a finished scene (its
 ``test_report.json`` exists) is skipped and an unfinished one resumes from its last checkpoint,
-so the command can be re-run after an interruption.
+so the command can be re-run after an interruption. The best-of-20 report is written before the
+KDE-NLL draws, so a run stopped during them needs only the NLL on the next call.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from pathlib import Path
 from bitrap.atomic import write_text_atomic
 from bitrap.config import load_config
 from bitrap.data.eth_ucy import SCENES
-from bitrap.evaluate import evaluate_run
+from bitrap.evaluate import evaluate_run, nll_of_run
 from bitrap.evaluate import ordinal as _ordinal
 from bitrap.train import fit
 
@@ -78,10 +79,6 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
             if report_path.exists():
                 report = json.loads(report_path.read_text())
                 log.info("%s: done already (%s)", scene, report_path)
-                if nll and "anll" not in report:  # trained and scored before: add the NLL only
-                    _add_nll(report, run_dir, seed, device, progress, nll_precision, nll_max_agents)
-                    report["commands"] = [*report.get("commands", []), command]
-                    report_path.write_text(json.dumps(report, indent=2))
             else:
                 cfg = load_config(config, [*(overrides or []), f"data.scene={scene}",
                                            f"data.protocol={protocol}", f"run.seed={seed}",
@@ -89,13 +86,12 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
                 fit(cfg, run_dir, resume=True, progress=progress)
                 report = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device,
                                       report=None, save_samples=run_dir / "test_samples.npz",
-                                      progress=progress, nll=nll and nll_precision is None,
-                                      nll_max_agents=nll_max_agents)
-                if nll and nll_precision is not None:  # best-of-20 in the run's precision, NLL in nll_precision
-                    _add_nll(report, run_dir, seed, device, progress, nll_precision, nll_max_agents)
+                                      progress=progress)
                 report["train_seconds"] = round(training_seconds(run_dir), 1)
                 report["commands"] = [command]
-                report_path.write_text(json.dumps(report, indent=2))
+                _write_report(report_path, report)
+            if nll and "anll" not in report:  # best-of-20 in the run's precision, NLL in nll_precision
+                _add_nll(report, report_path, command, seed, device, progress, nll_precision, nll_max_agents)
             rows.append({"seed": seed, "scene": scene, **report})
             if progress:
                 print(f"{model} {protocol} seed {seed} {scene}: ADE {report['ade']:.3f} FDE {report['fde']:.3f} "
@@ -116,12 +112,23 @@ def reproduce_eth_ucy(model: str = "bitrap_np", protocol: str = "honest", seeds:
     return rows
 
 
-def _add_nll(report: dict, run_dir: Path, seed: int, device: str, progress: bool, precision: str | None,
-             max_agents: int | None) -> None:
-    """Score KDE-NLL on the test split (sampled in ``precision``) and put its keys into ``report``."""
-    extra = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device, nll=True, progress=progress,
-                         precision=precision, nll_max_agents=max_agents)
-    report.update({k: v for k, v in extra.items() if "nll" in k})
+def _write_report(path: Path, report: dict) -> None:
+    write_text_atomic(path, json.dumps(report, indent=2))
+
+
+def _add_nll(report: dict, report_path: Path, command: str, seed: int, device: str, progress: bool,
+             precision: str | None, max_agents: int | None) -> None:
+    """Score KDE-NLL on the test split (sampled in ``precision``; None: the run's), put its keys into
+    ``report`` and rewrite ``report_path``.
+
+    The best-of-20 report is on disk before this starts, so a run stopped while the 2000-sample
+    draws are made keeps it; the next ``bitrap reproduce --nll`` scores the NLL alone.
+    """
+    report.update(nll_of_run(report_path.parent, "test", seed=seed, device=device, progress=progress,
+                             precision=precision, nll_max_agents=max_agents))
+    if command not in report.get("commands", []):
+        report["commands"] = [*report.get("commands", []), command]
+    _write_report(report_path, report)
 
 
 def nll_figures(out: Path, protocol: str, folder: Path) -> list[Path]:
@@ -485,20 +492,15 @@ def reproduce_boxes(benchmark: str = "jaad", model: str = "bitrap_np", seeds: tu
         report_path = run_dir / "test_report.json"
         if report_path.exists():
             report = json.loads(report_path.read_text())
-            if nll and "anll" not in report:
-                extra = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device, nll=True,
-                                     progress=progress, nll_max_agents=nll_max_agents)
-                report.update({k: v for k, v in extra.items() if "nll" in k})
-                report["commands"] = [*report.get("commands", []), command]
-                report_path.write_text(json.dumps(report, indent=2))
         else:
             cfg = load_config(config, [*(overrides or []), f"run.seed={seed}", f"run.device={device}"])
             fit(cfg, run_dir, resume=True, progress=progress)
-            report = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device, progress=progress,
-                                  nll=nll, nll_max_agents=nll_max_agents)
+            report = evaluate_run(run_dir, "test", samples=20, seed=seed, device=device, progress=progress)
             report["train_seconds"] = round(training_seconds(run_dir), 1)
             report["commands"] = [command]
-            report_path.write_text(json.dumps(report, indent=2))
+            _write_report(report_path, report)
+        if nll and "anll" not in report:
+            _add_nll(report, report_path, command, seed, device, progress, None, nll_max_agents)
         rows.append({"seed": seed, "model": model, **report})
         if progress:
             b = report["box"]

@@ -234,6 +234,35 @@ def test_reproduce_adds_nll_in_its_own_precision_and_writes_the_table(tmp_path, 
     assert curve == {"bitrap_np": row["nll_per_step"]}
 
 
+def test_reproduce_keeps_the_best_of_20_report_when_the_nll_is_interrupted(tmp_path, tiny_overrides, monkeypatch):
+    import bitrap.reproduce
+    from bitrap.evaluate import nll_of_run
+    from bitrap.reproduce import reproduce_eth_ucy
+
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt  # the session ends while the 2000-sample draws are made
+
+    kw = dict(model="bitrap_np", config="configs/eth_ucy/bitrap_np.yaml", overrides=[*tiny_overrides, "optim.epochs=1"],
+              scenes=("hotel",), out=tmp_path / "runs", results=None, progress=False, nll=True, nll_max_agents=20,
+              command="bitrap reproduce eth_ucy --nll")
+    monkeypatch.setattr(bitrap.reproduce, "nll_of_run", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        reproduce_eth_ucy(**kw)
+    run = tmp_path / "runs/eth_ucy/bitrap_np-honest/seed0/hotel"
+    kept = json.loads((run / "test_report.json").read_text())
+    assert "anll" not in kept and np.isfinite(kept["ade"]) and kept["commands"] == [kw["command"]]
+    assert not list(run.glob(".*.tmp"))
+    monkeypatch.setattr(bitrap.reproduce, "nll_of_run", nll_of_run)
+    monkeypatch.setattr(bitrap.reproduce, "fit", stopped)  # neither retrained ...
+    monkeypatch.setattr(bitrap.reproduce, "evaluate_run", stopped)  # ... nor scored on best-of-20 again
+    (row,) = reproduce_eth_ucy(**kw)
+    assert row["ade"] == kept["ade"] and row["commands"] == [kw["command"]] and row["nll_agents"] <= 20
+    # the NLL scored alone is the one evaluate_run scores with the same seed
+    once = evaluate_run(run, "test", samples=20, seed=0, progress=False, nll=True, nll_max_agents=20)
+    assert row["anll"] == pytest.approx(once["anll"]) and row["fnll"] == pytest.approx(once["fnll"])
+    assert json.loads((run / "test_report.json").read_text())["anll"] == row["anll"]
+
+
 def test_min_steps_lengthens_short_epochs_and_max_epochs_cancels_it(tmp_path, tiny_overrides, capsys):
     from bitrap.config import OptimConfig
     from bitrap.train import epochs_to_run
