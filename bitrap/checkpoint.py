@@ -87,9 +87,9 @@ def resolve_checkpoint(source: str | os.PathLike, name: str = "best") -> Path:
     return p
 
 
-def read_meta(weights: Path) -> dict:
+def read_meta(weights: Path, with_optimizer: bool = False) -> dict:
     """The JSON sidecar of a safetensors checkpoint (config, epoch, step, metrics), checked to come
-    from the same save as the weights."""
+    from the same save as the weights (and, ``with_optimizer``, as the optimiser state)."""
     try:
         meta = json.loads(weights.with_suffix(".json").read_text())
     except json.JSONDecodeError as e:
@@ -97,6 +97,8 @@ def read_meta(weights: Path) -> dict:
     if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
         raise ValueError(f"{weights.with_suffix('.json')}: no 'config' mapping (not a bitrap checkpoint sidecar)")
     _check_stamp(weights, meta)
+    if with_optimizer:
+        _check_stamp(weights.with_name(weights.stem + ".optim.safetensors"), meta)
     return meta
 
 

@@ -130,6 +130,8 @@ class RunConfig:
     max_steps: int = 0  # stop after this many optimiser steps (0 = run all epochs); for smoke runs
     keep_epochs: bool = False  # also keep each epoch's weights as checkpoints/epoch_NNN, for diagnostics
     # such as benchmarks/selection_gap.py; ``best`` is still chosen on validation alone
+    checkpoint_minutes: float = 10.0  # inside an epoch, save checkpoints/partial this often (0 = only at
+    # epoch ends), so that a run killed mid-epoch resumes from there, exactly; single-process runs only
 
 
 @dataclass
@@ -212,6 +214,8 @@ class Config:
             (self.run.eval_samples >= 1, "run.eval_samples", self.run.eval_samples, ">= 1"),
             (self.run.threads >= 0, "run.threads", self.run.threads, ">= 0 (0 = torch's default)"),
             (self.run.max_steps >= 0, "run.max_steps", self.run.max_steps, ">= 0 (0 = all epochs)"),
+            (self.run.checkpoint_minutes >= 0, "run.checkpoint_minutes", self.run.checkpoint_minutes,
+             ">= 0 (0 = at epoch ends only)"),
             (re.fullmatch(r"auto|cpu|cuda(:\d+)?|mps", self.run.device) is not None, "run.device", self.run.device,
              "auto | cpu | cuda | cuda:N | mps"),
             (self.run.val_max_windows >= 0, "run.val_max_windows", self.run.val_max_windows, ">= 0 (0 = all)"),

@@ -1,9 +1,12 @@
 """Training: one plain loop (seed, data, model, Adam; per step: loss, backward, clip, step;
-validate each epoch; checkpoint ``last`` every epoch and ``best`` on validation).
+validate each epoch; checkpoint ``last`` every epoch and ``best`` on validation; inside long epochs a
+``partial`` checkpoint every ``run.checkpoint_minutes``).
 
 The test split is never read here: the ``best`` checkpoint is chosen on validation ADE (or FDE).
 Each epoch's shuffling and noise are seeded from (seed, epoch), so a run resumed from its
-``last`` checkpoint continues exactly as the uninterrupted run would have.
+``last`` checkpoint continues exactly as the uninterrupted run would have; a ``partial`` one also
+holds the random states, the batch reached and the epoch's running sums, so resuming from it is
+exact too.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ log = logging.getLogger("bitrap.train")
 ROTATION_ANGLES = 24  # training rotations are multiples of 360/24 = 15 degrees (PROTOCOLS.md)
 # Keys that may differ between a run and its --resume (everything else must match the saved config).
 RESUMABLE_CHANGES = {"optim.epochs", "optim.min_steps", "run.device", "run.threads", "data.root", "run.max_steps",
-                     "run.keep_epochs"}
+                     "run.keep_epochs", "run.checkpoint_minutes"}
 
 
 @dataclass
@@ -94,7 +97,7 @@ def fit(cfg: Config, run_dir: str | os.PathLike, resume: bool = False, progress:
     """Train ``cfg`` into ``run_dir`` (config.yaml, log.txt, metrics.jsonl, checkpoints/)."""
     run_dir = Path(run_dir)
     ckpt_dir = run_dir / "checkpoints"
-    if not resume and (ckpt_dir / "last.json").exists():
+    if not resume and ((ckpt_dir / "last.json").exists() or (ckpt_dir / "partial.json").exists()):
         raise FileExistsError(f"{run_dir}: holds a run already; pass --resume to continue it or pick "
                               "another --out")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -145,6 +148,28 @@ def _rank_checksums(model: torch.nn.Module, world: int) -> list[list[float]]:
     return [e.flatten().tolist() for e in every]
 
 
+def _restore(run_dir: Path, name: str, cfg: Config, model: torch.nn.Module, optimizer) -> dict:
+    """Load checkpoint ``name`` of ``run_dir`` into model and optimiser (after checking that the config
+    differs only in resumable keys); returns its meta."""
+    from safetensors.torch import load_file
+
+    weights = resolve_checkpoint(run_dir, name)
+    meta = read_meta(weights)
+    changed = _config_changes(meta["config"], cfg.to_dict())
+    if set(changed) - RESUMABLE_CHANGES:
+        raise ConfigError(f"{run_dir}: --resume with a different config: "
+                          + ", ".join(f"{k}: saved {a!r}, now {b!r}" for k, (a, b) in changed.items())
+                          + f" (only {sorted(RESUMABLE_CHANGES)} may change on resume)")
+    model.load_state_dict(load_file(str(weights)))
+    load_optimizer_state(weights, optimizer, meta)
+    return meta
+
+
+def _remove_partial(ckpt_dir: Path) -> None:
+    for suffix in (".json", ".safetensors", ".optim.safetensors"):
+        (ckpt_dir / f"partial{suffix}").unlink(missing_ok=True)
+
+
 def epochs_to_run(optim: OptimConfig, batches_per_epoch: int) -> int:
     """``optim.epochs``, raised so that training takes at least ``optim.min_steps`` iterations."""
     return max(optim.epochs, math.ceil(optim.min_steps / max(batches_per_epoch, 1)))
@@ -187,22 +212,26 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
 
         loss_fn = DistributedDataParallel(loss_fn, device_ids=[local_rank] if device.type == "cuda" else None)
     start_epoch, step, best_val, best_epoch = 0, 0, math.inf, -1
+    partial = None  # the meta of a mid-epoch checkpoint to go on from
     if resume and (ckpt_dir / "last.json").exists():
-        weights = resolve_checkpoint(run_dir, "last")
-        meta = read_meta(weights)
-        changed = _config_changes(meta["config"], cfg.to_dict())
-        if set(changed) - RESUMABLE_CHANGES:
-            raise ConfigError(f"{run_dir}: --resume with a different config: "
-                              + ", ".join(f"{k}: saved {a!r}, now {b!r}" for k, (a, b) in changed.items())
-                              + f" (only {sorted(RESUMABLE_CHANGES)} may change on resume)")
-        from safetensors.torch import load_file
-
-        model.load_state_dict(load_file(str(weights)))
-        load_optimizer_state(weights, optimizer, meta)
+        meta = _restore(run_dir, "last", cfg, model, optimizer)
         start_epoch, step = meta["epoch"] + 1, meta["step"]
         best_val, best_epoch = meta["best_val"], meta["best_epoch"]
-        log.info("resumed from %s at epoch %d, step %d", weights, start_epoch, step)
-    elif resume:
+        log.info("resumed from %s at epoch %d, step %d", ckpt_dir / "last.safetensors", start_epoch, step)
+    if resume and (ckpt_dir / "partial.json").exists():
+        try:
+            partial_epoch = read_meta(ckpt_dir / "partial.safetensors", with_optimizer=True)["epoch"]
+        except (ValueError, OSError) as e:  # killed while saving it: go on from the epoch's start
+            log.warning("ignoring the partial checkpoint: %s", e)
+            partial_epoch = None
+        if partial_epoch == start_epoch:
+            partial = _restore(run_dir, "partial", cfg, model, optimizer)
+            step, best_val, best_epoch = partial["step"], partial["best_val"], partial["best_epoch"]
+            log.info("resumed from %s inside epoch %d, after batch %d (step %d)", ckpt_dir / "partial.safetensors",
+                     start_epoch, partial["batch"] + 1, step)
+        else:  # broken, or left from an epoch that then finished (killed between its last save and the clean-up)
+            _remove_partial(ckpt_dir)
+    if resume and step == 0 and partial is None:
         log.info("--resume given but %s has no checkpoint: starting from scratch", run_dir)
     if rank == 0:
         save_config(cfg, run_dir / "config.yaml")
@@ -222,9 +251,19 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
         torch.manual_seed(cfg.run.seed * 100_003 + epoch + 7919 * rank)  # latent noise, dropout: per rank
         order = torch.randperm(len(train), generator=gen).numpy()
         sums: dict[str, float] = {}
-        t0 = time.perf_counter()
-        bar = tqdm(range(n_batches), desc=f"epoch {epoch + 1}/{n_epochs}", unit="it",
-                   disable=not progress, leave=False)
+        first, seconds_before = 0, 0.0
+        if partial is not None:  # go on after the batch the partial checkpoint reached
+            gen.set_state(torch.tensor(partial["rng"]["batches"], dtype=torch.uint8))
+            torch.set_rng_state(torch.tensor(partial["rng"]["torch"], dtype=torch.uint8))
+            if "cuda" in partial["rng"] and device.type == "cuda":
+                torch.cuda.set_rng_state(torch.tensor(partial["rng"]["cuda"], dtype=torch.uint8), device)
+            sums, first, seconds_before = partial["sums"], partial["batch"] + 1, partial["train_seconds"]
+            partial = None
+        t0 = time.perf_counter() - seconds_before
+        saved_at = time.perf_counter()
+        save_every = 60 * cfg.run.checkpoint_minutes if world == 1 else 0  # one rank cannot save the others' RNG
+        bar = tqdm(range(first, n_batches), desc=f"epoch {epoch + 1}/{n_epochs}", unit="it", initial=first,
+                   total=n_batches, disable=not progress, leave=False)
         for i in bar:
             # The global batch, then this rank's share of it (the whole batch without torchrun).
             idx = np.sort(order[i * cfg.optim.batch_size:(i + 1) * cfg.optim.batch_size])
@@ -248,6 +287,15 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
                 bar.set_postfix(loss=f"{float(losses['loss'].detach()):.3f}")
             if cfg.run.max_steps and step >= cfg.run.max_steps:
                 break
+            if save_every and i + 1 < n_batches and time.perf_counter() - saved_at >= save_every:
+                rng = {"batches": gen.get_state().tolist(), "torch": torch.get_rng_state().tolist()}
+                if device.type == "cuda":
+                    rng["cuda"] = torch.cuda.get_rng_state(device).tolist()
+                save_checkpoint(ckpt_dir, "partial", model, cfg,
+                                {"epoch": epoch, "batch": i, "step": step, "sums": sums, "rng": rng,
+                                 "train_seconds": time.perf_counter() - t0, "best_val": best_val,
+                                 "best_epoch": best_epoch}, optimizer)
+                saved_at = time.perf_counter()
         bar.close()
         if not all(math.isfinite(v) for v in sums.values()):
             raise FloatingPointError(f"non-finite training loss in epoch {epoch}: {sums}")
@@ -272,6 +320,7 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
                 save_checkpoint(ckpt_dir, "best", model, cfg, {**meta, "selected_on": f"val_{cfg.run.select_metric}"})
             save_checkpoint(ckpt_dir, "last", model, cfg, {**meta, "best_val": best_val, "best_epoch": best_epoch},
                             optimizer)
+            _remove_partial(ckpt_dir)
             if cfg.run.keep_epochs:
                 save_checkpoint(ckpt_dir, epoch_checkpoint_name(epoch), model, cfg, meta)
             with open(run_dir / "metrics.jsonl", "a") as f:

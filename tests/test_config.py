@@ -53,6 +53,7 @@ def test_every_shipped_config_loads(path):
     "model.forward_z=true", "model.logit_center=true", "model.test_logit_clip=false",
     "data.t_obs=1", "data.t_fut=0", "data.dt=0.0", "data.frame_step=0", "model.hidden=0", "model.components=0",
     "model.latent=-1", "optim.lr=0.0", "optim.epochs=0", "run.eval_samples=0", "run.device=gpu", "run.max_steps=-1",
+    "run.checkpoint_minutes=-1.5",
 ])
 def test_each_out_of_range_value_is_named(override):
     """Every check of Config.validate names its field and the value given (variant bitrap_np by default)."""

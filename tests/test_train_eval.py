@@ -66,6 +66,53 @@ def test_resume_continues_exactly(tmp_path, tiny_overrides):
         fit(changed, tmp_path / "cut", resume=True, progress=False)  # epochs may change, the rate may not
 
 
+def test_a_run_killed_inside_an_epoch_resumes_exactly_from_its_partial_checkpoint(tmp_path, tiny_overrides,
+                                                                                   monkeypatch, caplog):
+    import shutil
+
+    import bitrap.train
+
+    fit(load_config(None, tiny_overrides), tmp_path / "straight", progress=False)
+    save, calls = bitrap.train.save_checkpoint, []
+
+    def killed_after_third_partial(folder, name, *args, **kwargs):
+        out = save(folder, name, *args, **kwargs)
+        calls.append(name)
+        if calls.count("partial") == 3:
+            raise KeyboardInterrupt  # the session ends inside epoch 0
+        return out
+
+    often = load_config(None, [*tiny_overrides, "run.checkpoint_minutes=1e-9"])  # a partial after every batch
+    monkeypatch.setattr(bitrap.train, "save_checkpoint", killed_after_third_partial)
+    with pytest.raises(KeyboardInterrupt):
+        fit(often, tmp_path / "cut", progress=False)
+    monkeypatch.setattr(bitrap.train, "save_checkpoint", save)
+    ckpt = tmp_path / "cut/checkpoints"
+    assert calls == ["partial"] * 3 and not (ckpt / "last.json").exists()
+    assert json.loads((ckpt / "partial.json").read_text())["batch"] == 2
+    with pytest.raises(FileExistsError, match="--resume"):
+        fit(often, tmp_path / "cut", progress=False)
+    shutil.copytree(tmp_path / "cut", tmp_path / "broken")
+    with caplog.at_level("INFO", logger="bitrap.train"):
+        fit(load_config(None, tiny_overrides), tmp_path / "cut", resume=True, progress=False)
+    assert "inside epoch 0, after batch 3" in caplog.text
+    # a partial whose optimiser file comes from another save is ignored: the epoch starts again
+    save_file({}, str(tmp_path / "broken/checkpoints/partial.optim.safetensors"), metadata={"bitrap_save": "other"})
+    with caplog.at_level("WARNING", logger="bitrap.train"):
+        fit(often, tmp_path / "broken", resume=True, progress=False)
+    assert "ignoring the partial checkpoint" in caplog.text
+    a = load_file(str(tmp_path / "straight/checkpoints/last.safetensors"))
+    for run in ("cut", "broken"):
+        b = load_file(str(tmp_path / run / "checkpoints/last.safetensors"))
+        for k in a:
+            np.testing.assert_array_equal(a[k].numpy(), b[k].numpy(), err_msg=f"{run} {k}")
+        lines = [json.loads(x) for x in (tmp_path / run / "metrics.jsonl").read_text().splitlines()]
+        straight = [json.loads(x) for x in (tmp_path / "straight/metrics.jsonl").read_text().splitlines()]
+        assert [r["val_ade"] for r in lines] == [r["val_ade"] for r in straight]
+        assert [r["train_loss"] for r in lines] == pytest.approx([r["train_loss"] for r in straight], rel=1e-12)
+        assert not list((tmp_path / run / "checkpoints").glob("partial*"))  # cleaned up at the epoch's end
+
+
 def test_resume_refuses_checkpoint_files_from_two_saves(tmp_path, tiny_overrides):
     """A run killed between the renames of one save (weights new, JSON old) is caught, not resumed."""
     import shutil
