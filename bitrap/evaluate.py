@@ -25,18 +25,20 @@ from bitrap.models import BiTraP, BiTraPGMM
 @torch.inference_mode()  # cheaper than no_grad for the many small ops of a live update
 def iter_samples(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: int = 20, seed: int = 0,
                  batch_size: int = 256, device: torch.device | str = "cpu", precision: str = "fp32",
-                 progress: bool = False, desc: str = "sampling") -> Iterator[tuple[slice, np.ndarray]]:
+                 progress: bool = False, desc: str = "sampling", start: int = 0,
+                 generator: torch.Generator | None = None) -> Iterator[tuple[slice, np.ndarray]]:
     """Yield (window slice, sampled futures (b, K, T, 2) in the world frame) batch by batch.
 
     All draws come from one CPU generator seeded with ``seed`` and consumed in window order, so
-    the same seed gives the same samples whatever the device or batch split of the caller.
+    the same seed gives the same samples whatever the device or batch split of the caller. To go on
+    from window ``start``, pass the ``generator`` as it was after the windows before it.
     """
     from tqdm import tqdm
 
     model.eval()
     device = torch.device(device)
-    gen = torch.Generator().manual_seed(seed)
-    starts = range(0, len(windows), batch_size)
+    gen = generator if generator is not None else torch.Generator().manual_seed(seed)
+    starts = range(start, len(windows), batch_size)
     for s in tqdm(starts, desc=desc, unit="batch", disable=not progress, leave=False):
         sl = slice(s, s + batch_size)
         b = windows.batch(sl, device)
@@ -57,14 +59,29 @@ def sample_futures(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: int
 
 def kde_nll_of_model(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: int = 2000, seed: int = 0,
                      device: torch.device | str = "cpu", precision: str = "fp32", batch_size: int = 16,
-                     progress: bool = False) -> dict:
+                     progress: bool = False, resume_file: Path | None = None, resume_key: str = "",
+                     save_seconds: float = 60.0) -> dict:
     """KDE-NLL of the ground truth under ``samples`` sampled futures per agent, streamed in batches.
 
     Returns ``anll``, ``fnll``, ``nll_per_step`` (see :func:`bitrap.kde.kde_nll`) plus the seconds
-    spent sampling and fitting the KDEs.
+    spent sampling and fitting the KDEs. With ``resume_file``, the rows scored so far and the
+    generator's state are saved there every ``save_seconds``, and a call with the same ``resume_key``
+    (which should name the weights and the windows) and settings goes on from them, with the same
+    result as one uninterrupted call; the file is removed at the end.
     """
     per_agent, t_sample, t_kde = [], 0.0, 0.0
-    it = iter_samples(model, windows, samples, seed, batch_size, device, precision, progress, desc="KDE-NLL")
+    gen = torch.Generator().manual_seed(seed)
+    key = f"{resume_key}|{samples}|{seed}|{precision}|{batch_size}|{len(windows)}"
+    if resume_file is not None and resume_file.exists():
+        with np.load(resume_file) as saved:
+            if str(saved["key"]) == key:
+                per_agent = [saved["nll"]]
+                gen.set_state(torch.from_numpy(saved["generator"].copy()))
+                t_sample, t_kde = float(saved["seconds"][0]), float(saved["seconds"][1])
+    done = sum(len(a) for a in per_agent)
+    saved_at = time.perf_counter()
+    it = iter_samples(model, windows, samples, seed, batch_size, device, precision, progress, desc="KDE-NLL",
+                      start=done, generator=gen)
     while True:
         t0 = time.perf_counter()
         nxt = next(it, None)
@@ -75,6 +92,14 @@ def kde_nll_of_model(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: i
         t0 = time.perf_counter()
         per_agent.append(kde_nll_per_agent(pred, windows.fut[sl]))
         t_kde += time.perf_counter() - t0
+        if resume_file is not None and time.perf_counter() - saved_at >= save_seconds:
+            per_agent = [np.concatenate(per_agent)]
+            with atomic_path(resume_file) as tmp, open(tmp, "wb") as f:
+                np.savez(f, key=np.array(key), nll=per_agent[0], generator=gen.get_state().numpy(),
+                         seconds=np.array([t_sample, t_kde]))
+            saved_at = time.perf_counter()
+    if resume_file is not None:
+        resume_file.unlink(missing_ok=True)
     nll = np.concatenate(per_agent)  # (N, T)
     per_step = nll.mean(0)
     return {"anll": float(per_step.mean()), "fnll": float(per_step[-1]), "nll_per_step": per_step.tolist(),
@@ -140,9 +165,14 @@ def nll_of_run(run_dir: str | os.PathLike, split: str = "test", seed: int = 0, c
                nll_max_agents: int | None = None, precision: str | None = None) -> dict:
     """KDE-NLL alone: the keys ``evaluate_run(..., nll=True)`` adds (``anll``, ``fnll``,
     ``nll_per_step``, ``nll_stride``, ``nll_agents``, timings), from the same draws, without the
-    best-of-K pass. For scoring the NLL after a report was written (``bitrap reproduce``)."""
-    model, cfg, _, dev, windows = _load_for_eval(run_dir, split, checkpoint, device, None, precision)
-    return _nll_keys(model, cfg, windows, seed, dev, nll_samples, nll_max_agents, progress)
+    best-of-K pass. For scoring the NLL after a report was written (``bitrap reproduce``).
+
+    Resumable: the windows scored so far are kept in ``<run_dir>/nll_<split>.partial.npz`` (see
+    :func:`kde_nll_of_model`), so a call stopped part-way goes on from there when repeated.
+    """
+    model, cfg, meta, dev, windows = _load_for_eval(run_dir, split, checkpoint, device, None, precision)
+    resume = (Path(run_dir) / f"nll_{split}.partial.npz", f"{checkpoint}:{meta.get('save_stamp')}")
+    return _nll_keys(model, cfg, windows, seed, dev, nll_samples, nll_max_agents, progress, resume)
 
 
 def _load_for_eval(run_dir: str | os.PathLike, split: str, checkpoint: str, device: str, data_root: str | None,
@@ -161,9 +191,12 @@ def _load_for_eval(run_dir: str | os.PathLike, split: str, checkpoint: str, devi
 
 
 def _nll_keys(model: BiTraP | BiTraPGMM, cfg: Config, windows: TrajWindows | BoxWindows, seed: int,
-              dev: torch.device, nll_samples: int, nll_max_agents: int | None, progress: bool) -> dict:
+              dev: torch.device, nll_samples: int, nll_max_agents: int | None, progress: bool,
+              resume: tuple[Path, str] | None = None) -> dict:
     stride, scored = every_nth(windows, nll_max_agents)
-    out = kde_nll_of_model(model, scored, nll_samples, seed, dev, cfg.run.precision, progress=progress)
+    file, key = resume if resume is not None else (None, "")
+    out = kde_nll_of_model(model, scored, nll_samples, seed, dev, cfg.run.precision, progress=progress,
+                           resume_file=file, resume_key=f"{key}|stride {stride}")
     return {**out, "nll_stride": stride, "nll_agents": len(scored)}
 
 

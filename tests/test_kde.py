@@ -56,3 +56,49 @@ def test_nll_shapes_and_values():
     assert 1.5 < r["anll"] < 2.3
     with pytest.raises(ValueError, match=r"expected \(N, K, T, d\)"):
         kde_nll(pred[0], gt)
+
+
+def test_kde_nll_of_a_model_resumes_after_an_interruption_with_the_same_result(tiny_np_run, tmp_path, monkeypatch):
+    import bitrap.evaluate
+    from bitrap.checkpoint import load_model
+    from bitrap.data import load_split
+    from bitrap.evaluate import kde_nll_of_model
+
+    model, cfg, _ = load_model(tiny_np_run)
+    windows = load_split(cfg.data, "test", seed=0).subset(np.arange(40))
+    first16 = windows.subset(np.arange(16))
+    kw = dict(samples=50, seed=3, batch_size=8)
+
+    def score(pred, fut):  # a score that depends on every draw (a tiny model's KDE-NLL may sit on the clip)
+        return pred[..., 0].mean(1) - fut[..., 0]
+
+    monkeypatch.setattr(bitrap.evaluate, "kde_nll_per_agent", score)
+    straight = kde_nll_of_model(model, windows, **kw)
+    calls = []
+
+    def stopped_at_the_third_batch(pred, fut):
+        calls.append(len(pred))
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return score(pred, fut)
+
+    file = tmp_path / "nll.partial.npz"
+    monkeypatch.setattr(bitrap.evaluate, "kde_nll_per_agent", stopped_at_the_third_batch)
+    with pytest.raises(KeyboardInterrupt):
+        kde_nll_of_model(model, windows, **kw, resume_file=file, resume_key="run A", save_seconds=0)
+    with np.load(file) as saved:
+        assert saved["nll"].shape == (16, windows.t_fut)  # the two batches scored before the stop
+    monkeypatch.setattr(bitrap.evaluate, "kde_nll_per_agent", score)
+    calls.clear()
+    other = kde_nll_of_model(model, first16, **kw, resume_file=file, resume_key="run A")  # other windows:
+    assert other["anll"] == pytest.approx(kde_nll_of_model(model, first16, **kw)["anll"])  # not resumed
+    assert not file.exists()
+    with pytest.raises(KeyboardInterrupt):
+        monkeypatch.setattr(bitrap.evaluate, "kde_nll_per_agent", stopped_at_the_third_batch)
+        kde_nll_of_model(model, windows, **kw, resume_file=file, resume_key="run A", save_seconds=0)
+    monkeypatch.setattr(bitrap.evaluate, "kde_nll_per_agent", score)
+    resumed = kde_nll_of_model(model, windows, **kw, resume_file=file, resume_key="run A")
+    assert resumed["nll_per_step"] == pytest.approx(straight["nll_per_step"], abs=1e-6)
+    another_seed = kde_nll_of_model(model, windows, **{**kw, "seed": 4})
+    assert resumed["nll_per_step"] != pytest.approx(another_seed["nll_per_step"])  # the draws matter
+    assert not file.exists()
