@@ -68,7 +68,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--max-epochs", type=int, help="shorthand for --set optim.epochs=N --set optim.min_steps=0")
     t.add_argument("--data-root", help="data root (default: $BITRAP_DATA)")
     t.add_argument("--device", help="auto | cpu | cuda | cuda:N (default: the config's run.device)")
-    t.add_argument("--resume", action="store_true", help="continue from the run's last checkpoint")
+    t.add_argument("--resume", action="store_true",
+                   help="continue from the run's latest checkpoint (checkpoints/partial inside an epoch, else last)")
     t.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
     t.add_argument("--no-progress", action="store_true")
 
