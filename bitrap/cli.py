@@ -238,7 +238,8 @@ def _eval(a) -> int:
         print(f"most-likely path: ADE {rep['ade_ml']:.4f} FDE {rep['fde_ml']:.4f}")
     if a.nll:
         print(f"KDE-NLL ({rep['nll_samples']} samples, {rep['nll_agents']} agents): ANLL {rep['anll']:.3f} "
-              f"FNLL {rep['fnll']:.3f} ({rep['nll_seconds_sampling']} s sampling, {rep['nll_seconds_kde']} s KDE)")
+              f"FNLL {rep['fnll']:.3f}, {100 * rep['nll_clipped']:.1f} % of agent-steps at the clip "
+              f"({rep['nll_seconds_sampling']} s sampling, {rep['nll_seconds_kde']} s KDE)")
     return 0
 
 

@@ -17,7 +17,7 @@ from bitrap.checkpoint import load_model
 from bitrap.config import Config
 from bitrap.data import BoxWindows, TrajWindows, load_split
 from bitrap.device import autocast, resolve_device
-from bitrap.kde import kde_nll_per_agent
+from bitrap.kde import kde_nll_per_agent, nll_summary
 from bitrap.metrics import ade_fde, box_errors, constant_velocity, kalman_constant_velocity
 from bitrap.models import BiTraP, BiTraPGMM
 
@@ -63,7 +63,7 @@ def kde_nll_of_model(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: i
                      save_seconds: float = 60.0) -> dict:
     """KDE-NLL of the ground truth under ``samples`` sampled futures per agent, streamed in batches.
 
-    Returns ``anll``, ``fnll``, ``nll_per_step`` (see :func:`bitrap.kde.kde_nll`) plus the seconds
+    Returns ``anll``, ``fnll``, ``nll_per_step``, ``nll_clipped`` (see :func:`bitrap.kde.kde_nll`) plus the seconds
     spent sampling and fitting the KDEs. With ``resume_file``, the rows scored so far and the
     generator's state are saved there every ``save_seconds``, and a call with the same ``resume_key``
     (which should name the weights and the windows) and settings goes on from them, with the same
@@ -101,9 +101,8 @@ def kde_nll_of_model(model: BiTraP | BiTraPGMM, windows: TrajWindows, samples: i
     if resume_file is not None:
         resume_file.unlink(missing_ok=True)
     nll = np.concatenate(per_agent)  # (N, T)
-    per_step = nll.mean(0)
-    return {"anll": float(per_step.mean()), "fnll": float(per_step[-1]), "nll_per_step": per_step.tolist(),
-            "nll_samples": samples, "nll_seconds_sampling": round(t_sample, 1), "nll_seconds_kde": round(t_kde, 1)}
+    return {**nll_summary(nll), "nll_samples": samples, "nll_seconds_sampling": round(t_sample, 1),
+            "nll_seconds_kde": round(t_kde, 1)}
 
 
 def every_nth(windows: TrajWindows | BoxWindows, at_most: int | None) -> tuple[int, TrajWindows | BoxWindows]:

@@ -79,7 +79,17 @@ def kde_nll(pred: np.ndarray, gt: np.ndarray, clip: float = NLL_CLIP) -> dict:
     """KDE negative log-likelihood of the ground truth: pred (N, K, T, d), gt (N, T, d).
 
     Per agent and step: log-density of gt under the KDE of the K samples, clipped below at ``clip``.
-    Returns ``anll`` (mean over steps and agents), ``fnll`` (last step) and ``nll_per_step`` (T,).
+    Returns ``anll`` (mean over steps and agents), ``fnll`` (last step), ``nll_per_step`` (T,) and
+    the share of agent-steps at the clip (see :func:`nll_summary`).
     """
-    per_step = kde_nll_per_agent(pred, gt, clip).mean(0)
-    return {"anll": float(per_step.mean()), "fnll": float(per_step[-1]), "nll_per_step": per_step.tolist()}
+    return nll_summary(kde_nll_per_agent(pred, gt, clip), clip)
+
+
+def nll_summary(nll: np.ndarray, clip: float = NLL_CLIP) -> dict:
+    """Summary of clipped per-agent NLLs (N, T): ``anll``, ``fnll``, ``nll_per_step`` (T,),
+    ``nll_clipped`` (share of agent-steps at the clip, where the ground truth lies so far outside
+    the sample cloud that only the clip bounds its NLL) and ``nll_clipped_per_step`` (T,)."""
+    per_step = nll.mean(0)
+    clipped = nll >= -clip
+    return {"anll": float(per_step.mean()), "fnll": float(per_step[-1]), "nll_per_step": per_step.tolist(),
+            "nll_clipped": float(clipped.mean()), "nll_clipped_per_step": clipped.mean(0).tolist()}

@@ -58,6 +58,19 @@ def test_nll_shapes_and_values():
         kde_nll(pred[0], gt)
 
 
+def test_clipped_share_counts_the_agent_steps_at_the_clip():
+    rng = np.random.default_rng(5)
+    pred = rng.normal(size=(4, 300, 3, 2))
+    gt = np.zeros((4, 3, 2))
+    gt[1, 2] = 50.0  # far outside agent 1's cloud at its last step, and all of agent 3's steps
+    gt[3] = 50.0
+    r = kde_nll(pred, gt)
+    assert r["nll_clipped_per_step"] == pytest.approx([0.25, 0.25, 0.5])
+    assert r["nll_clipped"] == pytest.approx(4 / 12)
+    assert r["nll_per_step"][2] > r["nll_per_step"][0]  # each clipped agent-step counts 20 nats
+    assert kde_nll(pred, np.zeros((4, 3, 2)))["nll_clipped"] == 0.0
+
+
 def test_kde_nll_of_a_model_resumes_after_an_interruption_with_the_same_result(tiny_np_run, tmp_path, monkeypatch):
     import bitrap.evaluate
     from bitrap.checkpoint import load_model

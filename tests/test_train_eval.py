@@ -217,6 +217,12 @@ def test_cli_train_eval(tmp_path, tiny_overrides, capsys):
     assert main(["eval", str(run), "--samples", "4", "--no-progress"]) == 0
     captured = capsys.readouterr()
     assert "best-of-4 ADE" in captured.out and "sampling" not in captured.err  # no tqdm bar
+    report = tmp_path / "nll.json"
+    assert main(["eval", str(run), "--samples", "4", "--nll", "--nll-samples", "30", "--nll-max-agents", "6",
+                 "--report", str(report), "--no-progress"]) == 0
+    rep = json.loads(report.read_text())
+    assert 0.0 <= rep["nll_clipped"] <= 1.0 and len(rep["nll_clipped_per_step"]) == len(rep["nll_per_step"])
+    assert f"{100 * rep['nll_clipped']:.1f} % of agent-steps at the clip" in capsys.readouterr().out
     assert main(["train", "configs/eth_ucy/bitrap_np.yaml", "--out", str(tmp_path / "x"),
                  "--set", "optim.lr=fast"]) == 2
     assert "optim.lr='fast': expected float" in capsys.readouterr().err
