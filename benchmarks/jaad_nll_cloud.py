@@ -20,7 +20,7 @@ import torch
 from bitrap.checkpoint import load_model
 from bitrap.data import load_split
 from bitrap.evaluate import every_nth, sample_futures
-from bitrap.kde import NLL_CLIP, kde_nll_per_agent
+from bitrap.kde import kde_nll_per_agent, nll_summary
 
 FRAMES = (1, 5, 15, 30, 45)
 
@@ -30,9 +30,9 @@ def report(run: str, agents: int) -> list[str]:
     stride, windows = every_nth(load_split(cfg.data, "test", seed=cfg.run.seed), agents)
     pred = sample_futures(model, windows, 2000, seed=0, batch_size=16, precision=cfg.run.precision)  # (N, 2000, T, 4)
     nll = kde_nll_per_agent(pred, windows.fut)  # (N, T)
-    clipped = nll >= -NLL_CLIP
+    summary = nll_summary(nll)
     head = (f"{cfg.model.variant} ({run}; every {stride}th test window, {len(windows)}): "
-            f"ANLL {nll.mean():.2f}, FNLL {nll[:, -1].mean():.2f}, share clipped {clipped.mean():.3f}")
+            f"ANLL {summary['anll']:.2f}, FNLL {summary['fnll']:.2f}, share clipped {summary['nll_clipped']:.3f}")
     rows = [head, "", "| frame | KDE-NLL | share clipped | sqrt eigenvalues (px) | Mahalanobis^2 median / 90 % |",
             "|---|---|---|---|---|"]
     for frame in FRAMES:
@@ -43,7 +43,7 @@ def report(run: str, agents: int) -> list[str]:
         roots = np.sqrt(np.clip(np.linalg.eigvalsh(cov), 0, None))  # (N, 4), ascending
         off = windows.fut[:, t] - x.mean(1)  # (N, 4)
         maha = np.einsum("ni,ni->n", off, np.linalg.solve(cov, off[..., None])[..., 0])
-        rows.append(f"| {frame} | {nll[:, t].mean():.1f} | {clipped[:, t].mean():.2f} | "
+        rows.append(f"| {frame} | {nll[:, t].mean():.1f} | {summary['nll_clipped_per_step'][t]:.2f} | "
                     + " / ".join(f"{v:.2f}" for v in np.median(roots, 0))
                     + f" | {np.median(maha):.1f} / {np.percentile(maha, 90):.1f} |")
     return rows + [""]
