@@ -185,6 +185,12 @@ class BiTraPGMM(nn.Module):
             logits = logits.clamp(-clip, clip)
         return F.log_softmax(logits, dim=-1)
 
+    def _draw_components(self, log_pi: Tensor, u: Tensor) -> Tensor:
+        """Component per sample by inverse CDF: log_pi (B, C), u (B, K) uniform -> (B, K) indices;
+        row b of u is read against agent b's own prior."""
+        cdf = log_pi.exp().cumsum(-1)  # (B, C)
+        return (u[..., None] > cdf[:, None, :]).sum(-1).clamp(max=self.cfg.components - 1)
+
     def _predict_clip(self) -> float | None:
         return zclip(None, self.optim_defaults) if self.cfg.test_logit_clip else None
 
@@ -211,8 +217,7 @@ class BiTraPGMM(nn.Module):
         u, eps_goal, eps_vel, *eps_out = (n.to(dev) for n in noise)
         k = u.shape[1]
         log_pi = self._log_pi(self.prior(h), self._predict_clip())  # (B, C)
-        cdf = log_pi.exp().cumsum(-1)  # (B, C)
-        comp = (u[..., None] > cdf[:, None, :]).sum(-1).clamp(max=self.cfg.components - 1)  # (B, K)
+        comp = self._draw_components(log_pi, u)  # (B, K)
         cond_c = self._cond(h)  # (B, C, H + C)
         goal_mu, goal_cov = self._split(self.goal_head(cond_c).float())
         fwd = self._forward_rows(h)  # (B, C, T, P)
