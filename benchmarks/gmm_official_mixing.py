@@ -76,15 +76,20 @@ def main() -> None:
     ap.add_argument("--splits", default="val,test")
     ap.add_argument("--order", choices=("file", "time"), default="file",
                     help="window order before batching: ours (file, agent, frame) or by (file, frame, agent)")
+    ap.add_argument("--unclipped-prior", action="store_true",
+                    help="read the prior without the training-time logit bound (the official test; ours clips)")
     args = ap.parse_args()
     sizes = [int(s) for s in args.batch_sizes.split(",")]
-    print(f"# torch threads {torch.get_num_threads()}, window order {args.order}")
+    print(f"# torch threads {torch.get_num_threads()}, window order {args.order}, "
+          f"prior {'unclipped' if args.unclipped_prior else 'as configured (model.test_logit_clip)'}")
     print("| run | protocol | split | windows | batch | prior entropy, own / batch mean | per-agent ADE / FDE | "
           "official mixing ADE / FDE | seconds |")
     print("|---|---|---|---|---|---|---|---|---|")
     nll_rows = []
     for run in args.runs:
         model, cfg, _ = load_model(run)
+        if args.unclipped_prior:
+            model.cfg.test_logit_clip = False
         own = model._draw_components
         for split in filter(None, args.splits.split(",")):
             windows = ordered(load_split(cfg.data, split, seed=cfg.run.seed), args.order)
