@@ -17,8 +17,8 @@ dataset index, no shuffling at test, batch 128) orders them by scene, then times
 batch holds the different pedestrians of neighbouring timesteps. ``--order time`` sorts the windows
 by (file, frame, agent) before batching to mimic that; ``--order file`` keeps ours. Both readings
 use the same noise tensors, so they differ only in which prior each uniform is read against.
-``--nll N`` also scores the KDE-NLL (2000 samples, batch 24 as the official code) on every n-th test window so that at
-most N agents are scored.
+``--nll N`` also scores the KDE-NLL (2000 samples, batch 24 as the official code) on every n-th
+test window, at most N agents (the subsample of ``bitrap reproduce --nll-max-agents``).
 
     BITRAP_DATA=../shared/data python benchmarks/gmm_official_mixing.py RUN_DIR ... > benchmarks/gmm_official_mixing.txt
 """
