@@ -95,7 +95,6 @@ def main() -> None:
             windows = ordered(load_split(cfg.data, split, seed=cfg.run.seed), args.order)
             for bs in sizes:
                 t0 = time.perf_counter()
-                model.eval()
                 h_own, h_pool = prior_entropy(model, windows, bs)
                 cells = []
                 for draw in (own, types.MethodType(official_mixing, model)):
