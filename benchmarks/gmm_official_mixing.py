@@ -40,9 +40,8 @@ from bitrap.metrics import ade_fde
 def official_mixing(self, log_pi: Tensor, u: Tensor) -> Tensor:
     """The official draw: (K, B) from each column's own prior, then reshaped (not transposed) to (B, K)."""
     b, k = u.shape
-    cdf = log_pi.exp().cumsum(-1)  # (B, C)
     u_kb = u.reshape(k, b)  # the same iid uniforms, laid out as the official (K, B) tensor
-    comp_kb = (u_kb[..., None] > cdf[None, :, :]).sum(-1).clamp(max=self.cfg.components - 1)  # (K, B)
+    comp_kb = type(self)._draw_components(self, log_pi, u_kb.T).T  # (K, B): column b from agent b's prior
     return comp_kb.reshape(b, k)
 
 
