@@ -95,6 +95,15 @@ class ModelConfig:
     # False: unclipped when predicting (the official code clips in training only)
     traj_log_prob_max: float | None = None  # GMM only: clamp each step's forward and backward position
     # log-likelihood at most this (the official code clamps them at 6, as the goal's); None: no clamp
+    recognition_frame: str = "relative"  # the true future the recognition net reads: relative to the last
+    # observed position / 3 (ours), or "scene": in the file-centred scene frame, metres (the official code
+    # reads its unnormalised targets; needs a source with a scene origin: eth_ucy)
+    recognition_init: str = "hidden"  # the recognition GRU's first state: a map of the encoder state h
+    # (ours, both directions), or "state": of the last normalised input step x[-1], forward direction only
+    # (the official code)
+    goal_frame: str = "relative"  # GMM only: the goal mixture's frame in training, relative to the last
+    # observed position (ours) or "scene" (the official ETH-UCY code scores it against the scene-frame goal,
+    # while its inputs are relative); with "scene" predicted goals are in that frame too
 
 
 @dataclass
@@ -237,6 +246,17 @@ class Config:
              self.model.test_logit_clip, f"true for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (self.model.traj_log_prob_max is None or self.model.variant == "bitrap_gmm", "model.traj_log_prob_max",
              self.model.traj_log_prob_max, f"null for model.variant={self.model.variant!r} (bitrap_gmm only)"),
+            (self.model.recognition_frame in ("relative", "scene"), "model.recognition_frame",
+             self.model.recognition_frame, "relative | scene"),
+            (self.model.recognition_init in ("hidden", "state"), "model.recognition_init",
+             self.model.recognition_init, "hidden | state"),
+            (self.model.goal_frame in ("relative", "scene"), "model.goal_frame", self.model.goal_frame,
+             "relative | scene"),
+            (self.model.goal_frame == "relative" or self.model.variant == "bitrap_gmm", "model.goal_frame",
+             self.model.goal_frame, f"relative for model.variant={self.model.variant!r} (bitrap_gmm only)"),
+            (self.data.source == "eth_ucy" or "scene" not in (self.model.recognition_frame, self.model.goal_frame),
+             "data.source", self.data.source, "eth_ucy for model.recognition_frame / model.goal_frame = scene "
+             "(only its loader gives windows a scene origin)"),
             (self.distill.samples > 0, "distill.samples", self.distill.samples, "> 0"),
             (self.distill.weight >= 0, "distill.weight", self.distill.weight, ">= 0"),
             (not self.distill.teacher or self.model.variant in ("bitrap_np", "trap_np"), "distill.teacher",

@@ -53,7 +53,8 @@ def test_every_shipped_config_loads(path):
     "model.forward_z=true", "model.logit_center=true", "model.test_logit_clip=false",
     "data.t_obs=1", "data.t_fut=0", "data.dt=0.0", "data.frame_step=0", "model.hidden=0", "model.components=0",
     "model.latent=-1", "optim.lr=0.0", "optim.epochs=0", "run.eval_samples=0", "run.device=gpu", "run.max_steps=-1",
-    "run.checkpoint_minutes=-1.5",
+    "run.checkpoint_minutes=-1.5", "model.recognition_frame=absolute", "model.recognition_init=h0",
+    "model.goal_frame=scene",
 ])
 def test_each_out_of_range_value_is_named(override):
     """Every check of Config.validate names its field and the value given (variant bitrap_np by default)."""
@@ -61,6 +62,13 @@ def test_each_out_of_range_value_is_named(override):
     value = re.escape(repr(yaml.safe_load(raw)))
     with pytest.raises(ConfigError, match=rf"{re.escape(key)}={value}: expected"):
         load_config(None, [override])
+
+
+def test_scene_frame_options_need_a_source_with_a_scene_origin():
+    with pytest.raises(ConfigError, match=r"data.source='simulator': expected eth_ucy for model.recognition_frame"):
+        load_config(None, ["data.source=simulator", "model.recognition_frame=scene"])
+    cfg = load_config(None, ["model.variant=bitrap_gmm", "model.goal_frame=scene", "model.recognition_init=state"])
+    assert cfg.model.goal_frame == "scene" and cfg.model.recognition_init == "state"
 
 
 def test_wrong_shapes_of_config_are_named(tmp_path):

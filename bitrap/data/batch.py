@@ -59,16 +59,21 @@ class TrajWindows(WindowsLike):
     frame: np.ndarray  # (N,) int64; frame id of the last observed step, as written in the file
     dt: float  # seconds per step
     meta: dict = field(default_factory=dict)  # free-form provenance (protocol, data root, counts)
+    # (N, 2) float32 or None; the mean position of the window's source file. The official code centres
+    # every file on it and feeds the scene-frame positions to two places (model.recognition_frame,
+    # model.goal_frame); None where the source does not define a scene frame.
+    scene_origin: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        check_rows(self, ("fut", "feat", "obs_len", "file", "agent_id", "frame"))
+        check_rows(self, ("fut", "feat", "obs_len", "file", "agent_id", "frame")
+                   + (("scene_origin",) if self.scene_origin is not None else ()))
 
     def subset(self, index: np.ndarray) -> TrajWindows:
         """The windows at ``index`` (an integer or boolean array), as a new TrajWindows."""
         return TrajWindows(
             obs=self.obs[index], fut=self.fut[index], feat=self.feat[index], obs_len=self.obs_len[index],
             file=self.file[index], agent_id=self.agent_id[index], frame=self.frame[index], dt=self.dt,
-            meta=dict(self.meta),
+            meta=dict(self.meta), scene_origin=None if self.scene_origin is None else self.scene_origin[index],
         )
 
     def full_history(self) -> TrajWindows:
@@ -90,6 +95,8 @@ class TrajWindows(WindowsLike):
             obs_len=torch.from_numpy(obs_len).to(device),
             last_pos=torch.from_numpy(last).to(device),
             dt=self.dt,
+            scene_pos=None if self.scene_origin is None
+            else torch.from_numpy(last - self.scene_origin[index]).to(device),
         )
 
 
@@ -102,11 +109,15 @@ class TrajBatch:
     obs_len: Tensor  # (B,) int64; valid observed steps (left-padded)
     last_pos: Tensor  # (B, 2) float32; last observed position, world unit
     dt: float  # seconds per step
+    # (B, 2) float32 or None; last observed position in the scene frame (relative to its file's mean
+    # position, rotated with the batch), for the official-frame options; None where unknown
+    scene_pos: Tensor | None = None
 
     def to(self, device: torch.device | str) -> TrajBatch:
         """The same batch with every tensor on ``device``."""
         return TrajBatch(self.x.to(device), self.y.to(device), self.obs_len.to(device),
-                         self.last_pos.to(device), self.dt)
+                         self.last_pos.to(device), self.dt,
+                         None if self.scene_pos is None else self.scene_pos.to(device))
 
     def __len__(self) -> int:
         return self.x.shape[0]
@@ -115,11 +126,13 @@ class TrajBatch:
         """The batch rotated about each window's last observed position by ``angle`` (B,) radians.
 
         Inputs are relative to the last observed position (or are derivatives), so rotating every
-        2-d block of ``x`` and ``y`` is the same as rotating the scene.
+        2-d block of ``x`` and ``y`` is the same as rotating the scene. ``scene_pos`` turns about the
+        scene origin, as the official code rotates whole scenes.
         """
         c, s = torch.cos(angle), torch.sin(angle)
         rot = torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)  # (B, 2, 2)
         b, t, d = self.x.shape
         x = torch.einsum("bij,btkj->btki", rot, self.x.view(b, t, d // 2, 2)).reshape(b, t, d)
         y = torch.einsum("bij,btj->bti", rot, self.y)
-        return TrajBatch(x, y, self.obs_len, self.last_pos, self.dt)
+        scene_pos = None if self.scene_pos is None else torch.einsum("bij,bj->bi", rot, self.scene_pos)
+        return TrajBatch(x, y, self.obs_len, self.last_pos, self.dt, scene_pos)

@@ -123,7 +123,11 @@ def load_eth_ucy(root: str | os.PathLike, scene: str, split: str, protocol: str 
     parts = []
     for f in files:
         tracks = read_track_file(f)
-        parts.append(make_windows(tracks, DT, protocol, t_obs, t_fut, min_history))
+        part = make_windows(tracks, DT, protocol, t_obs, t_fut, min_history)
+        # The official preprocessing centres each file on the mean of all its rows (PROTOCOLS.md).
+        mean = np.concatenate([t.positions for t in tracks]).mean(axis=0)
+        part.scene_origin = np.broadcast_to(mean.astype(np.float32), (len(part), 2)).copy()
+        parts.append(part)
     windows = concat_windows(parts)
     windows.meta = {"source": "eth_ucy", "scene": scene, "split": split, "protocol": protocol,
                     "min_history": min_history or t_obs, "files": [f.name for f in files],

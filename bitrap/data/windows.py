@@ -90,4 +90,6 @@ def concat_windows(parts: list[TrajWindows]) -> TrajWindows:
         raise ValueError(f"cannot mix time steps {sorted(dts)}")
     cat = {k: np.concatenate([getattr(p, k) for p in parts])
            for k in ("obs", "fut", "feat", "obs_len", "file", "agent_id", "frame")}
-    return TrajWindows(**cat, dt=parts[0].dt, meta=dict(parts[0].meta))
+    origins = [p.scene_origin for p in parts]
+    scene_origin = None if any(o is None for o in origins) else np.concatenate(origins)
+    return TrajWindows(**cat, dt=parts[0].dt, meta=dict(parts[0].meta), scene_origin=scene_origin)

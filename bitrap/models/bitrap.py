@@ -22,16 +22,16 @@ from torch import Tensor, nn
 
 from bitrap.config import ModelConfig, OptimConfig
 from bitrap.data.batch import TrajBatch
-from bitrap.data.features import POSITION_SCALE
 from bitrap.device import autocast
 from bitrap.models.parts import (
     BidirectionalDecoder,
     Encoder,
-    FutureEncoder,
     GaussianLatent,
+    future_encoder,
     mlp,
     mlp_shared_input,
     normal_noise,
+    recognition_inputs,
 )
 
 
@@ -53,7 +53,7 @@ class BiTraP(nn.Module):
         h = cfg.hidden
         self.encoder = Encoder(cfg.input_dim, h, cfg.encoder_dropout)
         if self.stochastic:
-            self.future_encoder = FutureEncoder(cfg.output_dim, h, cfg.future_hidden, cfg.dropout)
+            self.future_encoder = future_encoder(cfg, h)
             self.latent = GaussianLatent(h, 2 * cfg.future_hidden, cfg.latent, cfg.mlp)
         z = cfg.latent if self.stochastic else 0
         self.goal_head = mlp([h + z, *cfg.mlp, cfg.output_dim])
@@ -99,7 +99,7 @@ class BiTraP(nn.Module):
             goal_l = torch.linalg.norm(goal[:, 0] - y[:, -1], dim=-1).mean()
             traj_l = torch.linalg.norm(traj[:, 0] - y, dim=-1).sum(-1).mean()
             return {"loss": goal_l + traj_l, "goal": goal_l, "traj": traj_l}
-        code = self.future_encoder(y / POSITION_SCALE, h)
+        code = self.future_encoder(*recognition_inputs(self.cfg, batch, y, h))
         mu_q, logvar_q = self.latent.posterior_params(h, code)
         mu_p, logvar_p = self.latent.prior_params(h)
         noise = torch.randn(b, self.cfg.k_train, self.cfg.latent, device=h.device, dtype=h.dtype)

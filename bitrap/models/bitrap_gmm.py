@@ -20,6 +20,12 @@ integrated in reverse from the true goal) + KL weight * max(KL(q||p), floor) - m
 batch mutual information of the prior (``model.mi_on: prior``, the official code) or the posterior.
 The mixture lives in model units / ``model.output_unit`` (chosen so that velocities are O(1)); the
 sampled paths and :meth:`BiTraPGMM.mixture` come back in model units.
+
+``model.goal_frame: scene`` reproduces a quirk of the official ETH-UCY code, for diagnosis only: its
+goal mixture is scored against the goal in the file-centred scene frame while every input is relative
+to the last observed position, so the goal head cannot know where that frame's origin is. The goal
+samples that start the backward rollout and the returned goals are then in the scene frame; the
+paths stay relative.
 """
 
 from __future__ import annotations
@@ -33,10 +39,18 @@ from torch.nn import functional as F
 
 from bitrap.config import ModelConfig, OptimConfig
 from bitrap.data.batch import TrajBatch
-from bitrap.data.features import POSITION_SCALE
 from bitrap.models import gaussian as G
 from bitrap.models.bitrap import Prediction, kl_weight
-from bitrap.models.parts import BidirectionalDecoder, Encoder, FutureEncoder, mlp, normal_noise, uniform_noise
+from bitrap.models.parts import (
+    BidirectionalDecoder,
+    Encoder,
+    future_encoder,
+    mlp,
+    normal_noise,
+    recognition_inputs,
+    scene_position,
+    uniform_noise,
+)
 
 
 @dataclass
@@ -88,7 +102,7 @@ class BiTraPGMM(nn.Module):
             raise ValueError(f"model.log_sigma_min={cfg.log_sigma_min}: must be below the ceiling {G.LOG_SIGMA_MAX}")
         self.d, self.params = cfg.output_dim, 5 * (cfg.output_dim // 2)
         self.encoder = Encoder(cfg.input_dim, h, cfg.encoder_dropout)
-        self.future_encoder = FutureEncoder(cfg.output_dim, h, cfg.future_hidden, cfg.dropout)
+        self.future_encoder = future_encoder(cfg, h)
         self.prior = mlp([h, *cfg.mlp, c])
         self.posterior = mlp([h + 2 * cfg.future_hidden, *cfg.mlp, c])
         self.goal_head = mlp([h + c, *cfg.mlp, self.params])  # per block: mean, log-sigma, correlation
@@ -269,11 +283,14 @@ class BiTraPGMM(nn.Module):
         h = self.encoder(batch.x, batch.obs_len)
         y = batch.y.float() / self.cfg.output_unit  # (B, T, D) in the mixture's unit
         clip = zclip(step, optim)
-        code = self.future_encoder(y / POSITION_SCALE, h)
+        code = self.future_encoder(*recognition_inputs(self.cfg, batch, y, h, self.cfg.output_unit))
         log_q = self._log_pi(self.posterior(torch.cat([h, code], -1)), clip)
         log_p = self._log_pi(self.prior(h), clip)
         m = self._mixture(h, log_q, batch.dt, sample_feedback=True)
-        goal_lp = G.mixture_log_prob_blocks(y[:, -1], log_q, m.goal_mu, m.goal_cov)
+        goal = y[:, -1]
+        if self.cfg.goal_frame == "scene":  # the official ETH-UCY code's target: the goal in the scene frame
+            goal = goal + scene_position(batch, "model.goal_frame").float() / self.cfg.output_unit
+        goal_lp = G.mixture_log_prob_blocks(goal, log_q, m.goal_mu, m.goal_cov)
         goal_lp = goal_lp.clamp(max=self.cfg.goal_log_prob_max)
         fwd_nll = -self._clamp_steps(G.mixture_log_prob_blocks(y, log_q, m.pos_mu, m.pos_cov)).sum(-1)  # (B,)
         out = {"goal_nll": -goal_lp.mean(), "fwd_nll": fwd_nll.mean()}

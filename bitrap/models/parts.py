@@ -9,6 +9,10 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from bitrap.config import ModelConfig
+from bitrap.data.batch import TrajBatch
+from bitrap.data.features import POSITION_SCALE
+
 
 def mlp(sizes: list[int], dropout: float = 0.0) -> nn.Sequential:
     """Linear layers of the given widths with ReLU (and optional dropout) between them."""
@@ -84,20 +88,57 @@ def final_state(rnn: nn.RNNBase, e: Tensor, obs_len: Tensor) -> Tensor | tuple[T
 class FutureEncoder(nn.Module):
     """Recognition-side encoding of the true future: a bidirectional GRU started from the state.
 
-    y: (B, T, 2), h: (B, H) -> (B, 2 * future_hidden)
+    y: (B, T, D), start: (B, S) -> (B, 2 * future_hidden). ``init_both``: the start state seeds both
+    directions (ours); False: the forward one only, the backward one starts at zero (the official code).
     """
 
-    def __init__(self, output_dim: int, hidden: int, future_hidden: int, dropout: float):
+    def __init__(self, output_dim: int, start_dim: int, future_hidden: int, dropout: float,
+                 init_both: bool = True):
         super().__init__()
-        self.init = nn.Linear(hidden, future_hidden)
+        self.init = nn.Linear(start_dim, future_hidden)
         self.gru = nn.GRU(output_dim, future_hidden, batch_first=True, bidirectional=True)
         self.dropout = nn.Dropout(dropout)
+        self.init_both = init_both
 
-    def forward(self, y: Tensor, h: Tensor) -> Tensor:
-        """y (B, T, 2) scaled future, h (B, H) -> code (B, 2 * future_hidden)."""
-        h0 = self.init(h)[None].expand(2, -1, -1).contiguous()
+    def forward(self, y: Tensor, start: Tensor) -> Tensor:
+        """y (B, T, D) future, start (B, S) -> code (B, 2 * future_hidden)."""
+        h0 = self.init(start)
+        h0 = torch.stack([h0, h0 if self.init_both else torch.zeros_like(h0)])  # (2, B, F)
         _, hn = self.gru(y, h0)  # hn: (2, B, F)
         return self.dropout(torch.cat([hn[0], hn[1]], dim=-1))
+
+
+def future_encoder(cfg: ModelConfig, hidden: int) -> FutureEncoder:
+    """The recognition net's future encoder for ``cfg`` (a ModelConfig): model.recognition_init picks
+    what it starts from (see :func:`recognition_inputs`)."""
+    official = cfg.recognition_init == "state"
+    return FutureEncoder(cfg.output_dim, cfg.input_dim if official else hidden, cfg.future_hidden, cfg.dropout,
+                         init_both=not official)
+
+
+def recognition_inputs(cfg: ModelConfig, batch: TrajBatch, y: Tensor, h: Tensor,
+                       unit: float = 1.0) -> tuple[Tensor, Tensor]:
+    """What the recognition net reads: the true future and the state it starts from.
+
+    y (B, T, D) the future relative to the last observed position in model units (world / ``unit``),
+    h (B, H) the encoder state. model.recognition_frame "relative": y / POSITION_SCALE; "scene": the
+    future in the batch's scene frame (``batch.scene_pos`` + y), as the official code feeds its targets.
+    model.recognition_init "hidden": h; "state": the last normalised input step ``batch.x[:, -1]``.
+    """
+    if cfg.recognition_frame == "scene":
+        fut = y + scene_position(batch, "model.recognition_frame")[:, None].to(y.dtype) / unit
+    else:
+        fut = y / POSITION_SCALE
+    start = batch.x[:, -1].to(h.dtype) if cfg.recognition_init == "state" else h
+    return fut, start
+
+
+def scene_position(batch: TrajBatch, option: str) -> Tensor:
+    """``batch.scene_pos`` (B, 2), or a ValueError naming ``option`` when the batch has none."""
+    if batch.scene_pos is None:
+        raise ValueError(f"{option}=scene needs batches with a scene position (TrajBatch.scene_pos), which "
+                         "only the eth_ucy loader provides")
+    return batch.scene_pos
 
 
 class GaussianLatent(nn.Module):

@@ -87,6 +87,20 @@ def test_window_counts_and_ids(tmp_path):
     assert partial.obs_len.min() == 2 and (partial.obs_len == 8).sum() == 6
 
 
+def test_scene_origin_is_the_file_mean_and_follows_subsets_and_batches(tmp_path):
+    folder = tmp_path / "hotel" / "test"
+    folder.mkdir(parents=True)
+    straight_track_file(folder, n=25, agent=3, name="a.txt")  # x = 0.5 i, y = 1: mean (6, 1)
+    straight_track_file(folder, n=21, agent=1, name="b.txt")  # x = 0.5 i, y = 1: mean (5, 1)
+    w = load_eth_ucy(tmp_path, "hotel", "test")
+    want = np.where((w.file == "a.txt")[:, None], [6.0, 1.0], [5.0, 1.0])
+    np.testing.assert_allclose(w.scene_origin, want, atol=1e-6)
+    sub = w.subset(np.array([0, len(w) - 1]))
+    np.testing.assert_allclose(sub.scene_origin, want[[0, -1]], atol=1e-6)
+    b = w.batch(np.arange(len(w)))
+    np.testing.assert_allclose(b.scene_pos.numpy(), w.obs[:, -1] - want, atol=1e-5)
+
+
 def test_real_test_window_counts(data_root):
     # Standard full-history 8+12 test windows of the Trajectron++ split.
     expected = {"eth": 364, "hotel": 1197, "univ": 24334, "zara1": 2356, "zara2": 5910}

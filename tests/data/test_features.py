@@ -67,3 +67,21 @@ def test_batch_rotation_equals_rotating_the_world():
     br = w_rot.batch(np.arange(len(w_rot)))
     torch.testing.assert_close(b.x, br.x, atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(b.y, br.y, atol=1e-5, rtol=1e-5)
+
+
+def test_rotation_turns_the_scene_position_about_the_scene_origin():
+    tr = curved_track()
+    angle = math.radians(75)
+    c, s = math.cos(angle), math.sin(angle)
+    rot = np.array([[c, -s], [s, c]])
+    origin = tr.positions.mean(0)
+    w = make_windows([tr], 0.4, "legacy")
+    w.scene_origin = np.broadcast_to(origin, (len(w), 2)).astype(np.float32)
+    # The official augmentation: centre the file on its mean, then rotate the whole scene about it.
+    w_rot = make_windows([Track(tr.file, 1, tr.frames, (tr.positions - origin) @ rot.T)], 0.4, "legacy")
+    w_rot.scene_origin = np.zeros((len(w_rot), 2), np.float32)
+    b = w.batch(np.arange(len(w))).rotated(torch.full((len(w),), angle))
+    br = w_rot.batch(np.arange(len(w_rot)))
+    torch.testing.assert_close(b.scene_pos, br.scene_pos, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(b.x, br.x, atol=1e-5, rtol=1e-5)
+    assert w.subset(np.arange(2)).batch(slice(None)).scene_pos.shape == (2, 2)

@@ -321,3 +321,39 @@ def test_encoder_dropout_out_of_range_is_refused(p):
     cfg.model.encoder_dropout = p
     with pytest.raises(ConfigError, match="model.encoder_dropout"):
         cfg.validate()
+
+
+@pytest.mark.parametrize("variant", ["bitrap_np", "bitrap_gmm"])
+def test_recognition_net_reads_the_chosen_frame_and_start(variant):
+    """recognition_frame / recognition_init change what the recognition net reads (official: the scene-frame
+    future, started from the last input step) and fail clearly on a batch without a scene position."""
+    from bitrap.models.parts import recognition_inputs
+    cfg = small_cfg(variant)
+    batch = random_batch(full=True)
+    h = torch.randn(5, 32)
+    fut, start = recognition_inputs(cfg.model, batch, batch.y, h)
+    torch.testing.assert_close(fut, batch.y / 3.0)
+    assert start is h
+    cfg.model.recognition_frame, cfg.model.recognition_init = "scene", "state"
+    with pytest.raises(ValueError, match="model.recognition_frame=scene needs batches with a scene position"):
+        recognition_inputs(cfg.model, batch, batch.y, h)
+    batch.scene_pos = torch.tensor([[1.0, -2.0]]).expand(5, 2)
+    fut, start = recognition_inputs(cfg.model, batch, batch.y, h)
+    torch.testing.assert_close(fut, batch.y + torch.tensor([1.0, -2.0]))
+    torch.testing.assert_close(start, batch.x[:, -1])
+    model = build_model(cfg.model)
+    assert model.future_encoder.init.in_features == 6 and not model.future_encoder.init_both
+    losses = model.loss(batch, step=0, optim=cfg.optim)
+    assert all(torch.isfinite(v) for v in losses.values())
+    losses["loss"].backward()
+    assert model.future_encoder.init.weight.grad.abs().sum() > 0
+
+
+def test_official_future_encoder_starts_its_backward_direction_at_zero():
+    from bitrap.models.parts import FutureEncoder
+    torch.manual_seed(0)
+    enc = FutureEncoder(2, 6, 4, dropout=0.0, init_both=False)
+    y, start = torch.randn(3, 12, 2), torch.randn(3, 6)
+    h0 = torch.stack([enc.init(start), torch.zeros(3, 4)])
+    _, hn = enc.gru(y, h0)
+    torch.testing.assert_close(enc(y, start), torch.cat([hn[0], hn[1]], -1))

@@ -339,3 +339,24 @@ def test_fresh_sampling_redraws_around_the_fed_back_means():
     assert pred.traj.shape == (3, 4, 12, 2)
     with pytest.raises(ValueError, match="takes 4"):
         fresh(bt.x, bt.obs_len, noise=(u, eg, ev))
+
+
+def test_scene_goal_frame_scores_the_goal_in_the_scene_frame():
+    """model.goal_frame=scene (the official ETH-UCY quirk) moves only the goal NLL's target."""
+    cfg, rel = small_gmm()
+    _, scene = small_gmm(goal_frame="scene")
+    scene.load_state_dict(rel.state_dict())
+    bt = batch()
+    with pytest.raises(ValueError, match="model.goal_frame=scene needs batches with a scene position"):
+        scene.loss(bt, step=10_000, optim=cfg.optim)
+    torch.manual_seed(0)
+    ref = rel.loss(bt, step=10_000, optim=cfg.optim)
+    bt.scene_pos = torch.zeros(6, 2)
+    torch.manual_seed(0)
+    same = scene.loss(bt, step=10_000, optim=cfg.optim)
+    torch.testing.assert_close(same["goal_nll"], ref["goal_nll"])
+    bt.scene_pos = torch.full((6, 2), 5.0)
+    torch.manual_seed(0)
+    moved = scene.loss(bt, step=10_000, optim=cfg.optim)
+    torch.testing.assert_close(moved["fwd_nll"], ref["fwd_nll"])
+    assert float(moved["goal_nll"]) > float(ref["goal_nll"]) + 1.0
