@@ -104,6 +104,9 @@ class ModelConfig:
     goal_frame: str = "relative"  # GMM only: the goal mixture's frame in training, relative to the last
     # observed position (ours) or "scene" (the official ETH-UCY code scores it against the scene-frame goal,
     # while its inputs are relative); with "scene" predicted goals are in that frame too
+    goal_head: str = "mlp"  # GMM only: the per-component goal Gaussian from [h, one-hot z] through the MLP
+    # of model.mlp (ours), or "linear": one linear layer (the official GMM), so a component shifts the goal
+    # mean and log-sigmas by a fixed offset, whatever the agent state
 
 
 @dataclass
@@ -254,6 +257,9 @@ class Config:
              "relative | scene"),
             (self.model.goal_frame == "relative" or self.model.variant == "bitrap_gmm", "model.goal_frame",
              self.model.goal_frame, f"relative for model.variant={self.model.variant!r} (bitrap_gmm only)"),
+            (self.model.goal_head in ("mlp", "linear"), "model.goal_head", self.model.goal_head, "mlp | linear"),
+            (self.model.goal_head == "mlp" or self.model.variant == "bitrap_gmm", "model.goal_head",
+             self.model.goal_head, f"mlp for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (self.data.source == "eth_ucy" or "scene" not in (self.model.recognition_frame, self.model.goal_frame),
              "data.source", self.data.source, "eth_ucy for model.recognition_frame / model.goal_frame = scene "
              "(only its loader gives windows a scene origin)"),

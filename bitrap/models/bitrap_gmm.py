@@ -105,7 +105,8 @@ class BiTraPGMM(nn.Module):
         self.future_encoder = future_encoder(cfg, h)
         self.prior = mlp([h, *cfg.mlp, c])
         self.posterior = mlp([h + 2 * cfg.future_hidden, *cfg.mlp, c])
-        self.goal_head = mlp([h + c, *cfg.mlp, self.params])  # per block: mean, log-sigma, correlation
+        goal_hidden = cfg.mlp if cfg.goal_head == "mlp" else ()  # "linear": the official one-layer head
+        self.goal_head = mlp([h + c, *goal_hidden, self.params])  # per block: mean, log-sigma, correlation
         self.decoder = BidirectionalDecoder(h, cfg.decoder_input, cfg.output_dim, horizon,
                                             cond_dim=h + c, out_params=self.params,
                                             backward_hidden=cfg.backward_hidden,

@@ -360,3 +360,25 @@ def test_scene_goal_frame_scores_the_goal_in_the_scene_frame():
     moved = scene.loss(bt, step=10_000, optim=cfg.optim)
     torch.testing.assert_close(moved["fwd_nll"], ref["fwd_nll"])
     assert float(moved["goal_nll"]) > float(ref["goal_nll"]) + 1.0
+
+
+def test_linear_goal_head_shifts_each_component_by_a_fixed_offset():
+    """model.goal_head=linear (the official GMM): one layer from [h, one-hot z], so the gap between two
+    components' goal means (and log-sigmas) is the same for every agent; the MLP head's is not."""
+    cfg, lin = small_gmm(goal_head="linear")
+    _, deep = small_gmm()
+    assert sum(isinstance(m, torch.nn.Linear) for m in lin.goal_head) == 1
+    h = torch.randn(5, 32)
+
+    def gaps(model):
+        raw = model.goal_head(model._cond(h)).detach()  # (B, C, 5): mean, log-sigma, correlation
+        return raw[:, 1:, :4] - raw[:, :1, :4]  # component c against component 0, per agent
+
+    g = gaps(lin)
+    torch.testing.assert_close(g, g[:1].expand_as(g))
+    g = gaps(deep)
+    assert (g - g[:1]).abs().max() > 1e-3
+    out = lin.loss(batch(), step=10_000, optim=cfg.optim)
+    assert torch.isfinite(out["loss"])
+    out["loss"].backward()
+    assert lin.goal_head[0].weight.grad.abs().sum() > 0
