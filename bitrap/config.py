@@ -107,6 +107,9 @@ class ModelConfig:
     goal_head: str = "mlp"  # GMM only: the per-component goal Gaussian from [h, one-hot z] through the MLP
     # of model.mlp (ours), or "linear": one linear layer (the official GMM), so a component shifts the goal
     # mean and log-sigmas by a fixed offset, whatever the agent state
+    goal_embed: str = "shared"  # GMM only: the backward GRU's first input (the goal draw) and its later
+    # inputs (the fed-back velocity draws) embedded by one layer (shared, ours) or by a layer each
+    # (separate; the official GMM maps the goal linearly and feeds the velocities as they are)
 
 
 @dataclass
@@ -260,6 +263,10 @@ class Config:
             (self.model.goal_head in ("mlp", "linear"), "model.goal_head", self.model.goal_head, "mlp | linear"),
             (self.model.goal_head == "mlp" or self.model.variant == "bitrap_gmm", "model.goal_head",
              self.model.goal_head, f"mlp for model.variant={self.model.variant!r} (bitrap_gmm only)"),
+            (self.model.goal_embed in ("shared", "separate"), "model.goal_embed", self.model.goal_embed,
+             "shared | separate"),
+            (self.model.goal_embed == "shared" or self.model.variant == "bitrap_gmm", "model.goal_embed",
+             self.model.goal_embed, f"shared for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (self.data.source == "eth_ucy" or "scene" not in (self.model.recognition_frame, self.model.goal_frame),
              "data.source", self.data.source, "eth_ucy for model.recognition_frame / model.goal_frame = scene "
              "(only its loader gives windows a scene origin)"),

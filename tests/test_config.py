@@ -54,7 +54,7 @@ def test_every_shipped_config_loads(path):
     "data.t_obs=1", "data.t_fut=0", "data.dt=0.0", "data.frame_step=0", "model.hidden=0", "model.components=0",
     "model.latent=-1", "optim.lr=0.0", "optim.epochs=0", "run.eval_samples=0", "run.device=gpu", "run.max_steps=-1",
     "run.checkpoint_minutes=-1.5", "model.recognition_frame=absolute", "model.recognition_init=h0",
-    "model.goal_frame=scene", "model.goal_head=conv",
+    "model.goal_frame=scene", "model.goal_head=conv", "model.goal_embed=none",
 ])
 def test_each_out_of_range_value_is_named(override):
     """Every check of Config.validate names its field and the value given (variant bitrap_np by default)."""
@@ -75,6 +75,8 @@ def test_linear_goal_head_is_for_the_gmm_only():
     with pytest.raises(ConfigError, match=r"model.goal_head='linear': expected mlp for model.variant='bitrap_np'"):
         load_config(None, ["model.goal_head=linear"])
     assert load_config(None, ["model.variant=bitrap_gmm", "model.goal_head=linear"]).model.goal_head == "linear"
+    with pytest.raises(ConfigError, match=r"model.goal_embed='separate': expected shared for model.variant='trap_np'"):
+        load_config(None, ["model.variant=trap_np", "model.goal_embed=separate"])
 
 
 def test_wrong_shapes_of_config_are_named(tmp_path):

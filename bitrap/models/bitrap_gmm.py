@@ -112,7 +112,8 @@ class BiTraPGMM(nn.Module):
                                             backward_hidden=cfg.backward_hidden,
                                             backward_input=cfg.backward_input,
                                             backward_cond=cfg.backward_cond,
-                                            forward_cond=c if cfg.forward_z else 0)
+                                            forward_cond=c if cfg.forward_z else 0,
+                                            separate_goal_input=cfg.goal_embed == "separate")
         self.optim_defaults = OptimConfig()
         self.dt = 0.4  # seconds per step of the integrator; build_model sets it from the data
 

@@ -201,12 +201,16 @@ class BidirectionalDecoder(nn.Module):
     ``forward_cond`` (GMM: the number of components) lets :meth:`roll_forward` start from the
     agent state and a one-hot component, as the official GMM's forward decoder starts from [h, z];
     the forward rollout then runs once per component rather than once per agent.
+    ``separate_goal_input`` (GMM) embeds the first backward input, the goal, with a layer of its own
+    and the fed-back velocities with ``bwd_input``, as the official GMM maps the two differently
+    (goal: a linear map, velocity: as it is); by default one layer embeds both, which suits the NP,
+    whose fed-back values are positions like the goal.
     """
 
     def __init__(self, hidden: int, input_size: int, output_dim: int, horizon: int, backward: bool = True,
                  cond_dim: int | None = None, out_params: int | None = None, backward_hidden: int | None = None,
                  backward_input: int | None = None, goal_skip: bool = False, backward_context: bool = False,
-                 backward_cond: bool = False, forward_cond: int = 0):
+                 backward_cond: bool = False, forward_cond: int = 0, separate_goal_input: bool = False):
         super().__init__()
         self.horizon, self.backward = horizon, backward
         cond_dim = cond_dim or hidden
@@ -226,6 +230,7 @@ class BidirectionalDecoder(nn.Module):
             self.goal_skip = None  # (T, D) when on: way-point t gets goal_skip[t] * goal
             self.bwd_context = nn.Linear(hidden, bwd_input, bias=False) if backward_context else None
             self.bwd_cond = nn.Linear(cond_dim, bwd_input, bias=False) if backward_cond else None
+            self.bwd_goal_input = nn.Linear(output_dim, bwd_input) if separate_goal_input else None
             if goal_skip:
                 line = torch.arange(1, horizon + 1, dtype=torch.float32) / horizon
                 self.goal_skip = nn.Parameter(line[:, None].repeat(1, output_dim))
@@ -271,7 +276,8 @@ class BidirectionalDecoder(nn.Module):
         rollout row). Returns the outputs in time order 1..T.
         """
         def step_input(value: Tensor, t: int) -> Tensor:
-            e = self.bwd_input(value)
+            first_step = t == self.horizon - 1
+            e = (self.bwd_goal_input if first_step and self.bwd_goal_input is not None else self.bwd_input)(value)
             if context is not None:
                 # flatten, not view(e.shape): an ONNX trace would freeze e.shape into the graph
                 e = (e.view(context.shape[0], -1, e.shape[-1]) + context[:, None, t]).flatten(0, 1)

@@ -382,3 +382,29 @@ def test_linear_goal_head_shifts_each_component_by_a_fixed_offset():
     assert torch.isfinite(out["loss"])
     out["loss"].backward()
     assert lin.goal_head[0].weight.grad.abs().sum() > 0
+
+
+def test_separate_goal_embedding_reads_the_goal_with_its_own_layer():
+    """model.goal_embed=separate: only the first backward input (the goal draw) goes through the new layer.
+    With that layer set to the shared one, the model is the shared-embedding model."""
+    cfg, sep = small_gmm(goal_embed="separate")
+    _, shared = small_gmm()
+    state = shared.state_dict()
+    missing = set(sep.state_dict()) - set(state)
+    assert missing == {"decoder.bwd_goal_input.weight", "decoder.bwd_goal_input.bias"}
+    state["decoder.bwd_goal_input.weight"] = state["decoder.bwd_input.weight"].clone()
+    state["decoder.bwd_goal_input.bias"] = state["decoder.bwd_input.bias"].clone()
+    sep.load_state_dict(state)
+    bt = batch()
+    g = torch.Generator().manual_seed(3)
+    noise = (torch.rand(6, 5, generator=g), torch.randn(6, 5, 2, generator=g), torch.randn(6, 5, 12, 2, generator=g))
+    sep.eval()
+    shared.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(sep(bt.x, bt.obs_len, noise=noise).traj, shared(bt.x, bt.obs_len, noise=noise).traj)
+        sep.decoder.bwd_goal_input.weight.mul_(3.0)  # the goal's layer alone now differs
+        assert not torch.allclose(sep(bt.x, bt.obs_len, noise=noise).traj, shared(bt.x, bt.obs_len, noise=noise).traj)
+    sep.train()
+    out = sep.loss(bt, step=10_000, optim=cfg.optim)
+    out["loss"].backward()
+    assert sep.decoder.bwd_goal_input.weight.grad.abs().sum() > 0
