@@ -112,6 +112,16 @@ class ModelConfig:
     # (separate; the official GMM maps the goal linearly and feeds the velocities as they are)
 
 
+# Keys that only BiTraP-GMM reads; every other variant must leave them at their defaults.
+GMM_ONLY_KEYS = ("forward_z", "backward_cond", "logit_center", "test_logit_clip", "traj_log_prob_max",
+                 "goal_frame", "goal_head", "goal_embed")
+
+
+def yaml_word(value: object) -> str:
+    """A default as written in YAML: false, true, null, or the plain string."""
+    return "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
+
+
 @dataclass
 class OptimConfig:
     """Optimiser, schedule and loss weights (optim.* keys)."""
@@ -190,6 +200,7 @@ class Config:
 
     def validate(self) -> None:
         """Raise ConfigError listing every field whose value is out of range."""
+        gmm_defaults = ModelConfig()
         checks = [
             (self.data.source in ("eth_ucy", "simulator", "jaad", "pie", "csv"), "data.source", self.data.source,
              "eth_ucy | simulator | jaad | pie | csv"),
@@ -238,35 +249,24 @@ class Config:
             (self.model.gmm_sample in ("feedback", "fresh"), "model.gmm_sample", self.model.gmm_sample,
              "feedback | fresh"),
             (self.model.mi_on in ("prior", "posterior"), "model.mi_on", self.model.mi_on, "prior | posterior"),
-            (not self.model.forward_z or self.model.variant == "bitrap_gmm", "model.forward_z",
-             self.model.forward_z, f"false for model.variant={self.model.variant!r} (bitrap_gmm only)"),
-            (not self.model.backward_cond or self.model.variant == "bitrap_gmm", "model.backward_cond",
-             self.model.backward_cond, f"false for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (not self.model.backward_context or self.model.variant == "bitrap_np", "model.backward_context",
              self.model.backward_context, f"false for model.variant={self.model.variant!r} (bitrap_np only)"),
             (0.0 <= self.model.encoder_dropout < 1.0, "model.encoder_dropout", self.model.encoder_dropout,
              "0 <= p < 1"),
-            (not self.model.logit_center or self.model.variant == "bitrap_gmm", "model.logit_center",
-             self.model.logit_center, f"false for model.variant={self.model.variant!r} (bitrap_gmm only)"),
-            (self.model.test_logit_clip or self.model.variant == "bitrap_gmm", "model.test_logit_clip",
-             self.model.test_logit_clip, f"true for model.variant={self.model.variant!r} (bitrap_gmm only)"),
-            (self.model.traj_log_prob_max is None or self.model.variant == "bitrap_gmm", "model.traj_log_prob_max",
-             self.model.traj_log_prob_max, f"null for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (self.model.recognition_frame in ("relative", "scene"), "model.recognition_frame",
              self.model.recognition_frame, "relative | scene"),
             (self.model.recognition_init in ("hidden", "state"), "model.recognition_init",
              self.model.recognition_init, "hidden | state"),
             (self.model.goal_frame in ("relative", "scene"), "model.goal_frame", self.model.goal_frame,
              "relative | scene"),
-            (self.model.goal_frame == "relative" or self.model.variant == "bitrap_gmm", "model.goal_frame",
-             self.model.goal_frame, f"relative for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (self.model.goal_head in ("mlp", "linear"), "model.goal_head", self.model.goal_head, "mlp | linear"),
-            (self.model.goal_head == "mlp" or self.model.variant == "bitrap_gmm", "model.goal_head",
-             self.model.goal_head, f"mlp for model.variant={self.model.variant!r} (bitrap_gmm only)"),
             (self.model.goal_embed in ("shared", "separate"), "model.goal_embed", self.model.goal_embed,
              "shared | separate"),
-            (self.model.goal_embed == "shared" or self.model.variant == "bitrap_gmm", "model.goal_embed",
-             self.model.goal_embed, f"shared for model.variant={self.model.variant!r} (bitrap_gmm only)"),
+            # GMM-only keys keep their defaults on every other variant
+            *[(getattr(self.model, k) == getattr(gmm_defaults, k) or self.model.variant == "bitrap_gmm",
+               f"model.{k}", getattr(self.model, k),
+               f"{yaml_word(getattr(gmm_defaults, k))} for model.variant={self.model.variant!r} (bitrap_gmm only)")
+              for k in GMM_ONLY_KEYS],
             (self.data.source == "eth_ucy" or "scene" not in (self.model.recognition_frame, self.model.goal_frame),
              "data.source", self.data.source, "eth_ucy for model.recognition_frame / model.goal_frame = scene "
              "(only its loader gives windows a scene origin)"),
