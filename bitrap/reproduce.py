@@ -433,6 +433,21 @@ def _rows_from_table(section: str, on_disk: set[tuple[str, int]]) -> tuple[list[
     return kept, commands
 
 
+def read_table_rows(path: Path, model: str, protocol: str) -> list[dict]:
+    """The scene rows of one ETH-UCY section of a results document (``write_table``'s format), as
+    report-like dicts with unrounded values where the section's hidden line has them.
+
+    Raises ``ValueError`` naming the file and the section when the document has no such section.
+    """
+    start = f"<!-- bitrap:eth_ucy:{model}:{protocol}:start -->"
+    end = f"<!-- bitrap:eth_ucy:{model}:{protocol}:end -->"
+    section = _section_pattern(start, end).search(Path(path).read_text())
+    if section is None:
+        raise ValueError(f"{path}: no section {start} ... {end}")
+    rows, _ = _rows_from_table(section.group(0), set())
+    return rows
+
+
 def _read_unrounded(section: str) -> dict[str, dict[str, float]]:
     """The ``{"<scene>:<seed>": {measure: value}}`` of a section's hidden line; empty when it has none."""
     m = _UNROUNDED_LINE.search(section)

@@ -524,3 +524,35 @@ def test_val_max_windows_validates_every_epoch_on_the_same_strided_windows(tmp_p
     assert f"validation windows (every {stride}" in (tmp_path / "run/log.txt").read_text()
     with pytest.raises(ConfigError, match="run.val_max_windows=-1"):
         load_config(None, ["run.val_max_windows=-1"])
+
+
+def test_table_rows_read_back_feed_the_seed_comparison(tmp_path):
+    import importlib.util
+
+    from bitrap.data.eth_ucy import SCENES
+    from bitrap.reproduce import read_table_rows, write_table
+
+    path = tmp_path / "results.md"
+    full = [_eth_report(s, seed, 0.2 + seed / 1000) for seed in (0, 1, 2) for s in SCENES]
+    ablated = [_eth_report(s, seed, 0.2104 + seed / 1000) for seed in (0, 1) for s in SCENES]
+    write_table(path, "bitrap_np", "honest", full, "cmd a")
+    write_table(path, "trap_np", "honest", ablated, "cmd b")
+    rows = read_table_rows(path, "trap_np", "honest")
+    assert sorted((r["scene"], r["seed"]) for r in rows) == sorted((s, seed) for seed in (0, 1) for s in SCENES)
+    assert rows[0]["ade"] == pytest.approx(0.2104) and "rounded" not in rows[0]  # unrounded, from the hidden line
+    with pytest.raises(ValueError, match=r"results\.md: no section <!-- bitrap:eth_ucy:trap_np:legacy:start"):
+        read_table_rows(path, "trap_np", "legacy")
+
+    spec = importlib.util.spec_from_file_location("ablation_seeds", Path(__file__).parents[1] / "benchmarks" /
+                                                  "ablation_seeds.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    lines = module.compare(read_table_rows(path, "bitrap_np", "honest"), rows)
+    # Full: ADE 0.200, 0.201, 0.202 (sd 0.001); ablated 0.2104, 0.2114 (sd 0.000707): gain 0.0099,
+    # se = sqrt(0.001² / 3 + 0.000707² / 2) = 0.000764, so 13.0 se; FDE is twice ADE. No NLL rows.
+    assert "| eth | ADE | 0,1,2 / 0,1 | 0.201 ± 0.001 | 0.211 ± 0.001 | +0.010 (13.0 se) |" in lines
+    assert "| eth | FDE | 0,1,2 / 0,1 | 0.402 ± 0.002 | 0.422 ± 0.001 | +0.020 (13.0 se) |" in lines
+    assert lines[-1].startswith("| average | FDE | 0,1,2 / 0,1 |") and not any("NLL" in x for x in lines)
+    one_seed = module.compare([r for r in read_table_rows(path, "bitrap_np", "honest") if r["seed"] == 0],
+                              [r for r in rows if r["seed"] == 0])
+    assert "| hotel | ADE | 0 / 0 | 0.200 | 0.210 | +0.010 |" in one_seed  # no sd, no se
