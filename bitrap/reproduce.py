@@ -336,6 +336,11 @@ _AVERAGE_LINE = re.compile(r"^\| \*\*average\*\* \| (\d+) \|.*$", re.M)
 _SUMMARY_LINE = re.compile(r"^\| (\w+|\*\*average\*\*) \| (\d+(?:,\d+)+) \|.*$", re.M)
 
 
+def _markers(model: str, protocol: str) -> tuple[str, str]:
+    """The start and end comments of one ETH-UCY setting's section of the results document."""
+    return f"<!-- bitrap:eth_ucy:{model}:{protocol}:start -->", f"<!-- bitrap:eth_ucy:{model}:{protocol}:end -->"
+
+
 def write_table(path: Path, model: str, protocol: str, rows: list[dict], command: str) -> None:
     """Replace (or append) this setting's section of the results document.
 
@@ -346,8 +351,7 @@ def write_table(path: Path, model: str, protocol: str, rows: list[dict], command
     averages and over-seeds rows come out as from the reports; a row the line lacks (a document
     written before it existed, or a cell edited by hand) uses its rounded cells, within 0.0005.
     """
-    start = f"<!-- bitrap:eth_ucy:{model}:{protocol}:start -->"
-    end = f"<!-- bitrap:eth_ucy:{model}:{protocol}:end -->"
+    start, end = _markers(model, protocol)
     old_averages: dict[str, str] = {}
     old_summaries: dict[tuple[str, str], str] = {}
     if path.exists() and (old := _section_pattern(start, end).search(path.read_text())):
@@ -439,8 +443,7 @@ def read_table_rows(path: Path, model: str, protocol: str) -> list[dict]:
 
     Raises ``ValueError`` naming the file and the section when the document has no such section.
     """
-    start = f"<!-- bitrap:eth_ucy:{model}:{protocol}:start -->"
-    end = f"<!-- bitrap:eth_ucy:{model}:{protocol}:end -->"
+    start, end = _markers(model, protocol)
     section = _section_pattern(start, end).search(Path(path).read_text())
     if section is None:
         raise ValueError(f"{path}: no section {start} ... {end}")
