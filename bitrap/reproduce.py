@@ -298,7 +298,8 @@ def _seed_summary(rows: list[dict], averages: dict[int, dict], has_nll: bool) ->
     """Lines of a mean ± sample-standard-deviation table over seeds, for the scenes that have two
     or more seeds, plus a row over ``averages`` (:func:`_seed_averages`) when two or more seeds have
     all five scenes (none of these: no lines).
-    A measure that some of a scene's seeds lack (NLL run on one seed only) is left out as "–"."""
+    A measure that only some of a group's seeds have (NLL scored on fewer seeds) is summarised over
+    those seeds, named after the cell ("1.20 ± 0.10 (0,2)"); one such seed or none gives "–"."""
     keys = ["ade", "fde"] + (["anll", "fnll"] if has_nll else [])
     groups: list[tuple[str, list[dict]]] = []
     for scene in SCENES:
@@ -311,14 +312,17 @@ def _seed_summary(rows: list[dict], averages: dict[int, dict], has_nll: bool) ->
         return []
 
     def stat(rs: list[dict], key: str, digits: int) -> str:
-        if not all(key in r for r in rs):
+        having = [r for r in rs if key in r]
+        if len(having) < 2:
             return "–"
-        values = [r[key] for r in rs]
-        return f"{statistics.mean(values):.{digits}f} ± {statistics.stdev(values):.{digits}f}"
+        values = [r[key] for r in having]
+        cell = f"{statistics.mean(values):.{digits}f} ± {statistics.stdev(values):.{digits}f}"
+        return cell if len(having) == len(rs) else f"{cell} ({','.join(str(r['seed']) for r in having)})"
 
     head = "| scene | seeds | ADE | FDE |" + (" ANLL | FNLL |" if has_nll else "")
-    out = ["", "Over seeds: mean ± sample standard deviation (n − 1) over the listed seeds, each of which "
-           "has the measure; the average row takes the per-seed averages of the seeds that have all five scenes.", "",
+    out = ["", "Over seeds: mean ± sample standard deviation (n − 1) over the listed seeds, or over the seeds "
+           "named in brackets where only those have the measure; the average row takes the per-seed averages "
+           "of the seeds that have all five scenes.", "",
            head, "|" + "---|" * (head.count("|") - 1)]
     for name, rs in groups:
         cells = [stat(rs, k, 3 if k in ("ade", "fde") else 2) for k in keys]

@@ -448,6 +448,26 @@ def test_eth_table_summarises_seeds_with_mean_and_sample_sd(tmp_path):
     assert "Over seeds" not in (tmp_path / "one.md").read_text()
 
 
+def test_seed_summary_takes_a_measure_over_the_seeds_that_have_it(tmp_path):
+    from bitrap.data.eth_ucy import SCENES
+    from bitrap.reproduce import write_table
+
+    def report(scene: str, seed: int) -> dict:
+        r = {"scene": scene, "seed": seed, "n_agents": 100, "ade": 0.2, "fde": 0.4,
+             "constant_velocity": {"ade": 0.5, "fde": 1.0}, "train_seconds": 60.0}
+        return {**r, "anll": 1.0 + seed / 2, "fnll": 3.0} if seed != 1 else r  # NLL on seeds 0 and 2
+
+    path = tmp_path / "results.md"
+    write_table(path, "bitrap_np", "honest", [report(s, seed) for seed in (0, 1, 2) for s in SCENES], "cmd")
+    text = path.read_text()
+    # ANLL 1.0 and 2.0 on seeds 0 and 2: mean 1.5, sd 0.71; seed 1 has none, so it is not in the cell.
+    assert "| eth | 0,1,2 | 0.200 ± 0.000 | 0.400 ± 0.000 | 1.50 ± 0.71 (0,2) | 3.00 ± 0.00 (0,2) |" in text
+    assert "| **average** | 0,1,2 | 0.200 ± 0.000 | 0.400 ± 0.000 | 1.50 ± 0.71 (0,2) | 3.00 ± 0.00 (0,2) |" in text
+    # NLL on one seed only: no spread to give.
+    write_table(path, "trap_np", "honest", [report(s, seed) for seed in (0, 1) for s in SCENES], "cmd")
+    assert "| eth | 0,1 | 0.200 ± 0.000 | 0.400 ± 0.000 | – | – |" in path.read_text()
+
+
 def _eth_report(scene: str, seed: int, ade: float) -> dict:
     return {"scene": scene, "seed": seed, "n_agents": 100, "ade": ade, "fde": 2 * ade,
             "constant_velocity": {"ade": 0.5, "fde": 1.0}, "train_seconds": 60.0}
