@@ -453,8 +453,7 @@ def test_seed_summary_takes_a_measure_over_the_seeds_that_have_it(tmp_path):
     from bitrap.reproduce import write_table
 
     def report(scene: str, seed: int) -> dict:
-        r = {"scene": scene, "seed": seed, "n_agents": 100, "ade": 0.2, "fde": 0.4,
-             "constant_velocity": {"ade": 0.5, "fde": 1.0}, "train_seconds": 60.0}
+        r = _eth_report(scene, seed, 0.2)
         return {**r, "anll": 1.0 + seed / 2, "fnll": 3.0} if seed != 1 else r  # NLL on seeds 0 and 2
 
     path = tmp_path / "results.md"
