@@ -126,7 +126,13 @@ def yaml_word(value: object) -> str:
 class OptimConfig:
     """Optimiser, schedule and loss weights (optim.* keys)."""
     lr: float = 1e-3
-    lr_decay: float = 0.999  # exponential decay per iteration
+    lr_decay: float = 0.999  # exponential decay per iteration (lr_schedule: exponential)
+    lr_schedule: str = "exponential"  # exponential (per iteration, the official ETH-UCY configs) | plateau:
+    # lr times plateau_factor once the validation select metric has not improved for plateau_patience
+    # epochs (the official JAAD/PIE configs' ReduceLROnPlateau, which it steps on the validation loss)
+    plateau_factor: float = 0.2
+    plateau_patience: int = 5
+    plateau_min_lr: float = 1e-7
     batch_size: int = 128
     epochs: int = 50
     min_steps: int = 0  # at least this many iterations: epochs grow to ceil(min_steps / batches per epoch)
@@ -238,6 +244,11 @@ class Config:
             (self.optim.epochs >= 1, "optim.epochs", self.optim.epochs, ">= 1"),
             (self.optim.min_steps >= 0, "optim.min_steps", self.optim.min_steps, ">= 0"),
             (self.run.eval_samples >= 1, "run.eval_samples", self.run.eval_samples, ">= 1"),
+            (self.optim.lr_schedule in ("exponential", "plateau"), "optim.lr_schedule", self.optim.lr_schedule,
+             "exponential | plateau"),
+            (0.0 < self.optim.plateau_factor < 1.0, "optim.plateau_factor", self.optim.plateau_factor, "0 < f < 1"),
+            (self.optim.plateau_patience >= 0, "optim.plateau_patience", self.optim.plateau_patience, ">= 0"),
+            (self.optim.plateau_min_lr >= 0, "optim.plateau_min_lr", self.optim.plateau_min_lr, ">= 0"),
             (self.run.threads >= 0, "run.threads", self.run.threads, ">= 0 (0 = torch's default)"),
             (self.run.max_steps >= 0, "run.max_steps", self.run.max_steps, ">= 0 (0 = all epochs)"),
             (self.run.checkpoint_minutes >= 0, "run.checkpoint_minutes", self.run.checkpoint_minutes,

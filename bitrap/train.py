@@ -170,6 +170,11 @@ def _remove_partial(ckpt_dir: Path) -> None:
         (ckpt_dir / f"partial{suffix}").unlink(missing_ok=True)
 
 
+def _plateau_meta(plateau) -> dict:
+    """The plateau schedule's state for a checkpoint's meta (nothing for the exponential schedule)."""
+    return {} if plateau is None else {"lr_plateau": plateau.state_dict()}
+
+
 def epochs_to_run(optim: OptimConfig, batches_per_epoch: int) -> int:
     """``optim.epochs``, raised so that training takes at least ``optim.min_steps`` iterations."""
     return max(optim.epochs, math.ceil(optim.min_steps / max(batches_per_epoch, 1)))
@@ -206,6 +211,11 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
     model = build_model(cfg.model, cfg.data.t_fut, dt=train.dt).to(device)
     teacher = load_teacher(cfg, model, device) if cfg.distill.teacher else None
     optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.optim.lr)
+    plateau = None
+    if cfg.optim.lr_schedule == "plateau":
+        plateau = torch.optim.lr_scheduler.ReduceLROnPlateau(
+            optimizer, factor=cfg.optim.plateau_factor, patience=cfg.optim.plateau_patience,
+            min_lr=cfg.optim.plateau_min_lr)
     loss_fn = _LossModule(model, teacher, cfg.distill)
     if world > 1:  # same start weights on every rank, then gradients averaged every step
         from torch.nn.parallel import DistributedDataParallel
@@ -217,6 +227,8 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
         meta = _restore(run_dir, "last", cfg, model, optimizer)
         start_epoch, step = meta["epoch"] + 1, meta["step"]
         best_val, best_epoch = meta["best_val"], meta["best_epoch"]
+        if plateau is not None:
+            plateau.load_state_dict(meta["lr_plateau"])
         log.info("resumed from %s at epoch %d, step %d", ckpt_dir / "last.safetensors", start_epoch, step)
     if resume and (ckpt_dir / "partial.json").exists():
         try:
@@ -227,6 +239,8 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
         if partial_epoch == start_epoch:
             partial = _restore(run_dir, "partial", cfg, model, optimizer)
             step, best_val, best_epoch = partial["step"], partial["best_val"], partial["best_epoch"]
+            if plateau is not None:
+                plateau.load_state_dict(partial["lr_plateau"])
             log.info("resumed from %s inside epoch %d, after batch %d (step %d)", ckpt_dir / "partial.safetensors",
                      start_epoch, partial["batch"] + 1, step)
         else:  # broken, or left from an epoch that then finished (killed between its last save and the clean-up)
@@ -272,8 +286,9 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
             batch = train.batch(idx, device)
             if cfg.data.rotate:
                 batch = batch.rotated((k * (2 * math.pi / ROTATION_ANGLES)).to(device))
-            for g in optimizer.param_groups:  # exponential decay per iteration
-                g["lr"] = cfg.optim.lr * cfg.optim.lr_decay ** step
+            if plateau is None:  # exponential decay per iteration
+                for g in optimizer.param_groups:
+                    g["lr"] = cfg.optim.lr * cfg.optim.lr_decay ** step
             with autocast(device, cfg.run.precision):
                 losses = loss_fn(batch, step, cfg.optim)
             optimizer.zero_grad(set_to_none=True)
@@ -294,7 +309,7 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
                 save_checkpoint(ckpt_dir, "partial", model, cfg,
                                 {"epoch": epoch, "batch": i, "step": step, "sums": sums, "rng": rng,
                                  "train_seconds": time.perf_counter() - t0, "best_val": best_val,
-                                 "best_epoch": best_epoch}, optimizer)
+                                 "best_epoch": best_epoch, **_plateau_meta(plateau)}, optimizer)
                 saved_at = time.perf_counter()
         bar.close()
         if not all(math.isfinite(v) for v in sums.values()):
@@ -313,13 +328,15 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
             meta["world_size"] = world
             meta["rank_checksums"] = _rank_checksums(model, world)
         improved = score < best_val
+        if plateau is not None:  # after the epoch's record took the rate it trained with
+            plateau.step(score)
         if improved:
             best_val, best_epoch = score, epoch
         if rank == 0:  # every rank holds the same weights; one writes
             if improved:
                 save_checkpoint(ckpt_dir, "best", model, cfg, {**meta, "selected_on": f"val_{cfg.run.select_metric}"})
-            save_checkpoint(ckpt_dir, "last", model, cfg, {**meta, "best_val": best_val, "best_epoch": best_epoch},
-                            optimizer)
+            save_checkpoint(ckpt_dir, "last", model, cfg, {**meta, "best_val": best_val, "best_epoch": best_epoch,
+                                                           **_plateau_meta(plateau)}, optimizer)
             _remove_partial(ckpt_dir)
             if cfg.run.keep_epochs:
                 save_checkpoint(ckpt_dir, epoch_checkpoint_name(epoch), model, cfg, meta)

@@ -575,3 +575,26 @@ def test_table_rows_read_back_feed_the_seed_comparison(tmp_path):
     one_seed = module.compare([r for r in read_table_rows(path, "bitrap_np", "honest") if r["seed"] == 0],
                               [r for r in rows if r["seed"] == 0])
     assert "| hotel | ADE | 0 / 0 | 0.200 | 0.210 | +0.010 |" in one_seed  # no sd, no se
+
+
+def test_plateau_schedule_cuts_the_rate_after_patience_epochs_and_resumes_exactly(tmp_path, tiny_overrides):
+    plateau = [*tiny_overrides, "optim.lr_schedule=plateau", "optim.plateau_patience=0", "optim.lr=0.01"]
+    fit(load_config(None, [*plateau, "optim.epochs=7"]), tmp_path / "straight", progress=False)
+    rows = [json.loads(x) for x in (tmp_path / "straight/metrics.jsonl").read_text().splitlines()]
+    best = float("inf")
+    for row, following in zip(rows, rows[1:]):  # the rate each epoch trained with
+        improved = row["val_ade"] < best * (1 - 1e-4)  # ReduceLROnPlateau's relative threshold
+        best = min(best, row["val_ade"])
+        assert following["lr"] == pytest.approx(row["lr"] * (1.0 if improved else 0.2)), rows
+    assert rows[0]["lr"] == 0.01 and rows[-1]["lr"] < 0.01, "the tiny run never plateaued: the test tests nothing"
+    fit(load_config(None, [*plateau, "optim.epochs=2"]), tmp_path / "cut", progress=False)
+    fit(load_config(None, [*plateau, "optim.epochs=7"]), tmp_path / "cut", resume=True, progress=False)
+    a = load_file(str(tmp_path / "straight/checkpoints/last.safetensors"))
+    b = load_file(str(tmp_path / "cut/checkpoints/last.safetensors"))
+    for k in a:
+        np.testing.assert_array_equal(a[k].numpy(), b[k].numpy(), err_msg=k)
+    state = [json.loads((tmp_path / run / "checkpoints/last.json").read_text())["lr_plateau"]
+             for run in ("straight", "cut")]
+    assert state[0] == state[1] and state[0]["last_epoch"] == 7  # the schedule's state went through the resume
+    with pytest.raises(ConfigError, match="optim.lr_schedule"):
+        load_config(None, ["optim.lr_schedule=cosine"])

@@ -1,5 +1,7 @@
 # BiTraP-NP on JAAD with box velocities as extra inputs (8-d: box + backward difference, as the
-# BiTraP-GMM JAAD config); everything else as configs/jaad/bitrap_np.yaml.
+# BiTraP-GMM JAAD config); the model as configs/jaad/bitrap_np.yaml, but the schedule its rows in
+# docs/results.md were trained with: exponential decay per step, 12 epochs (their commands add
+# optim.min_steps=3000 or optim.epochs=50), not that config's plateau schedule.
 #   bitrap train configs/jaad/bitrap_np_velocity.yaml --out runs/jaad_np_velocity
 #   bitrap eval runs/jaad_np_velocity --split test --samples 20
 # 15 observed + 45 predicted frames at 30 Hz; boxes as centre/size / image size; no rotation.
