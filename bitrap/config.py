@@ -128,8 +128,9 @@ class OptimConfig:
     lr: float = 1e-3
     lr_decay: float = 0.999  # exponential decay per iteration (lr_schedule: exponential)
     lr_schedule: str = "exponential"  # exponential (per iteration, the official ETH-UCY configs) | plateau:
-    # lr times plateau_factor once the validation select metric has not improved for plateau_patience
-    # epochs (the official JAAD/PIE configs' ReduceLROnPlateau, which it steps on the validation loss)
+    # lr times plateau_factor once the validation select metric has not improved for more than
+    # plateau_patience epochs in a row (the official JAAD/PIE NP configs' ReduceLROnPlateau, which they step
+    # on the validation loss)
     plateau_factor: float = 0.2
     plateau_patience: int = 5
     plateau_min_lr: float = 1e-7
