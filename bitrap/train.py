@@ -148,9 +148,9 @@ def _rank_checksums(model: torch.nn.Module, world: int) -> list[list[float]]:
     return [e.flatten().tolist() for e in every]
 
 
-def _restore(run_dir: Path, name: str, cfg: Config, model: torch.nn.Module, optimizer) -> dict:
-    """Load checkpoint ``name`` of ``run_dir`` into model and optimiser (after checking that the config
-    differs only in resumable keys); returns its meta."""
+def _restore(run_dir: Path, name: str, cfg: Config, model: torch.nn.Module, optimizer, plateau=None) -> dict:
+    """Load checkpoint ``name`` of ``run_dir`` into model, optimiser and plateau schedule (after checking
+    that the config differs only in resumable keys); returns its meta."""
     from safetensors.torch import load_file
 
     weights = resolve_checkpoint(run_dir, name)
@@ -162,6 +162,8 @@ def _restore(run_dir: Path, name: str, cfg: Config, model: torch.nn.Module, opti
                           + f" (only {sorted(RESUMABLE_CHANGES)} may change on resume)")
     model.load_state_dict(load_file(str(weights)))
     load_optimizer_state(weights, optimizer, meta)
+    if plateau is not None:
+        plateau.load_state_dict(meta["lr_plateau"])
     return meta
 
 
@@ -224,11 +226,9 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
     start_epoch, step, best_val, best_epoch = 0, 0, math.inf, -1
     partial = None  # the meta of a mid-epoch checkpoint to go on from
     if resume and (ckpt_dir / "last.json").exists():
-        meta = _restore(run_dir, "last", cfg, model, optimizer)
+        meta = _restore(run_dir, "last", cfg, model, optimizer, plateau)
         start_epoch, step = meta["epoch"] + 1, meta["step"]
         best_val, best_epoch = meta["best_val"], meta["best_epoch"]
-        if plateau is not None:
-            plateau.load_state_dict(meta["lr_plateau"])
         log.info("resumed from %s at epoch %d, step %d", ckpt_dir / "last.safetensors", start_epoch, step)
     if resume and (ckpt_dir / "partial.json").exists():
         try:
@@ -237,10 +237,8 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
             log.warning("ignoring the partial checkpoint: %s", e)
             partial_epoch = None
         if partial_epoch == start_epoch:
-            partial = _restore(run_dir, "partial", cfg, model, optimizer)
+            partial = _restore(run_dir, "partial", cfg, model, optimizer, plateau)
             step, best_val, best_epoch = partial["step"], partial["best_val"], partial["best_epoch"]
-            if plateau is not None:
-                plateau.load_state_dict(partial["lr_plateau"])
             log.info("resumed from %s inside epoch %d, after batch %d (step %d)", ckpt_dir / "partial.safetensors",
                      start_epoch, partial["batch"] + 1, step)
         else:  # broken, or left from an epoch that then finished (killed between its last save and the clean-up)
