@@ -128,9 +128,10 @@ class OptimConfig:
     lr: float = 1e-3
     lr_decay: float = 0.999  # exponential decay per iteration (lr_schedule: exponential)
     lr_schedule: str = "exponential"  # exponential (per iteration, the official ETH-UCY configs) | plateau:
-    # lr times plateau_factor once the validation select metric has not improved for more than
-    # plateau_patience epochs in a row (the official JAAD/PIE NP configs' ReduceLROnPlateau, which they step
-    # on the validation loss)
+    # lr times plateau_factor once the plateau_on score has not improved for more than plateau_patience
+    # epochs in a row (the official JAAD/PIE NP configs' ReduceLROnPlateau)
+    plateau_on: str = "select"  # select: the validation metric that picks `best` (run.select_metric) |
+    # val_loss: the training loss on validation, its terms unweighted (goal + path + KL), as the official code
     plateau_factor: float = 0.2
     plateau_patience: int = 5
     plateau_min_lr: float = 1e-7
@@ -246,6 +247,8 @@ class Config:
             (self.optim.min_steps >= 0, "optim.min_steps", self.optim.min_steps, ">= 0"),
             (self.optim.lr_schedule in ("exponential", "plateau"), "optim.lr_schedule", self.optim.lr_schedule,
              "exponential | plateau"),
+            (self.optim.plateau_on in ("select", "val_loss"), "optim.plateau_on", self.optim.plateau_on,
+             "select | val_loss"),
             (0.0 < self.optim.plateau_factor < 1.0, "optim.plateau_factor", self.optim.plateau_factor, "0 < f < 1"),
             (self.optim.plateau_patience >= 0, "optim.plateau_patience", self.optim.plateau_patience, ">= 0"),
             (self.optim.plateau_min_lr >= 0, "optim.plateau_min_lr", self.optim.plateau_min_lr, ">= 0"),

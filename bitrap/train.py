@@ -92,6 +92,28 @@ def validate(model: torch.nn.Module, windows: TrajWindows, cfg: Config, device: 
     return ade_fde(pred, windows.fut)
 
 
+# The terms of a model's loss dict that make its validation loss: goal, path (forward and backward) and KL,
+# unweighted, as the official do_val sums them; the KL weight and the GMM's MI term stay out.
+VAL_LOSS_TERMS = ("goal", "traj", "kl", "goal_nll", "fwd_nll", "bwd_nll")
+
+
+@torch.no_grad()
+def validation_loss(model: torch.nn.Module, windows: TrajWindows, cfg: Config, device: torch.device,
+                    step: int, batch_size: int = 512) -> float:
+    """The training loss's terms (VAL_LOSS_TERMS) on validation, unweighted, mean over windows; in eval
+    mode (no dropout) with a fixed seed, the caller's random state untouched."""
+    model.eval()
+    total = 0.0
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        torch.manual_seed(12345)
+        for start in range(0, len(windows), batch_size):
+            idx = np.arange(start, min(start + batch_size, len(windows)))
+            with autocast(device, cfg.run.precision):
+                losses = model.loss(windows.batch(idx, device), step, cfg.optim)
+            total += len(idx) * sum(float(losses[k]) for k in VAL_LOSS_TERMS if k in losses)
+    return total / len(windows)
+
+
 def fit(cfg: Config, run_dir: str | os.PathLike, resume: bool = False, progress: bool = True,
         train: TrajWindows | None = None, val: TrajWindows | None = None) -> RunResult:
     """Train ``cfg`` into ``run_dir`` (config.yaml, log.txt, metrics.jsonl, checkpoints/)."""
@@ -315,6 +337,8 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
         done = i + 1
         train_s = time.perf_counter() - t0
         val_metrics = validate(model, val, cfg, device)
+        if cfg.optim.lr_schedule == "plateau" and cfg.optim.plateau_on == "val_loss":
+            val_metrics["loss"] = validation_loss(model, val, cfg, device, step)
         record = {"epoch": epoch, "step": step, **{f"train_{k}": v / done for k, v in sums.items()},
                   **{f"val_{k}": v for k, v in val_metrics.items()},
                   "lr": optimizer.param_groups[0]["lr"], "train_seconds": round(train_s, 2),
@@ -327,7 +351,7 @@ def _fit(cfg, run_dir, ckpt_dir, resume, progress, train, val) -> RunResult:
             meta["rank_checksums"] = _rank_checksums(model, world)
         improved = score < best_val
         if plateau is not None:  # after the epoch's record took the rate it trained with
-            plateau.step(score)
+            plateau.step(val_metrics["loss"] if cfg.optim.plateau_on == "val_loss" else score)
         if improved:
             best_val, best_epoch = score, epoch
         if rank == 0:  # every rank holds the same weights; one writes

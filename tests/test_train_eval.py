@@ -598,3 +598,42 @@ def test_plateau_schedule_cuts_the_rate_after_patience_epochs_and_resumes_exactl
     assert state[0] == state[1] and state[0]["last_epoch"] == 7  # the schedule's state went through the resume
     with pytest.raises(ConfigError, match="optim.lr_schedule"):
         load_config(None, ["optim.lr_schedule=cosine"])
+    with pytest.raises(ConfigError, match="optim.plateau_on"):
+        load_config(None, ["optim.plateau_on=val_ade"])
+
+
+def test_plateau_on_val_loss_steps_on_the_unweighted_validation_loss(tmp_path, tiny_overrides, monkeypatch):
+    import torch
+
+    import bitrap.train as train_module
+    from bitrap.data import load_split
+    from bitrap.models import build_model
+
+    # The schedule follows the validation loss, whatever the validation ADE does: scripted losses
+    # (improve, improve, worse, improve, level, improve) give cuts after epochs 2 and 4 only.
+    scripted = iter([3.0, 2.0, 2.5, 1.0, 1.0, 0.5])
+    monkeypatch.setattr(train_module, "validation_loss", lambda *args, **kwargs: next(scripted))
+    overrides = [*tiny_overrides, "optim.lr_schedule=plateau", "optim.plateau_on=val_loss",
+                 "optim.plateau_patience=0", "optim.lr=0.01", "optim.epochs=6"]
+    fit(load_config(None, overrides), tmp_path / "run", progress=False)
+    rows = [json.loads(x) for x in (tmp_path / "run/metrics.jsonl").read_text().splitlines()]
+    assert [r["val_loss"] for r in rows] == [3.0, 2.0, 2.5, 1.0, 1.0, 0.5]
+    assert [r["lr"] for r in rows] == pytest.approx([0.01, 0.01, 0.01, 0.002, 0.002, 0.0004])
+    monkeypatch.undo()
+
+    # The value: goal + path + KL of model.loss on the validation windows, unweighted, in eval mode.
+    cfg = load_config(None, overrides)
+    val = load_split(cfg.data, "val", cfg.run.seed)
+    assert len(val) <= 512  # one batch of validation_loss
+    model = build_model(cfg.model, cfg.data.t_fut, dt=val.dt)
+    step = 2000  # the KL weight is near its maximum: a weighted sum would differ
+    torch.manual_seed(12345)
+    model.eval()
+    with torch.no_grad():
+        terms = model.loss(val.batch(np.arange(len(val)), torch.device("cpu")), step, cfg.optim)
+    expected = float(terms["goal"] + terms["traj"] + terms["kl"])
+    assert float(terms["loss"]) != pytest.approx(expected)
+    model.train()  # validation_loss switches to eval mode itself
+    before = torch.get_rng_state()
+    assert train_module.validation_loss(model, val, cfg, torch.device("cpu"), step) == pytest.approx(expected, rel=1e-5)
+    assert torch.equal(torch.get_rng_state(), before)  # the training noise is not disturbed

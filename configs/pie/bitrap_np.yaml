@@ -22,8 +22,8 @@ model:
 optim:
   lr: 1.0e-3
   lr_schedule: plateau     # the official PIE NP config: ReduceLROnPlateau (x0.2 after >5 epochs without
-  plateau_factor: 0.2      # improvement, floor 1e-7) and 50 epochs; it steps on the validation loss, we on
-  plateau_patience: 5      # the validation best-of-20 ADE that also picks the checkpoint
+  plateau_factor: 0.2      # improvement, floor 1e-7) and 50 epochs; it steps on the validation loss
+  plateau_patience: 5      # (optim.plateau_on=val_loss), we on the validation best-of-20 ADE that picks `best`
   plateau_min_lr: 1.0e-7
   batch_size: 128
   epochs: 50
